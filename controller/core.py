@@ -15,6 +15,7 @@ import numpy as np
 
 import estimator
 import sesc
+from controller import _kernels as K
 from controller.law import ComProjectionLaw, LawConfig
 
 VARIANTS = ("sesc-kf", "sesc-oracle", "sesc-flat", "none")
@@ -51,9 +52,11 @@ class CoreConfig:
     fixed_posture_rad: tuple[tuple[str, float], ...] = ()
     start_tolerance_deg: float = 3.0
     #: Low-pass time constant (s) of the estimated slope rate used for the feed-forward. The
-    #: estimator's rate carries the chest's own high-frequency motion (servo response, gyro
-    #: de-lagging); fed straight back it closes a fast loop through the servos that diverges
-    #: within a second. The ramp itself moves slowly, so a slow filter costs little.
+    #: estimator's rate carries the chest's own motion (servo response, gyro de-lagging,
+    #: encoder steps); fed back fast it closes a loop through the servos. Measured: shorter is
+    #: better nominally (in-process, default ramp, 20 s: CoM RMS 2.37 mm at 0.15 s, 1.78 at 0.08,
+    #: 1.61 at 0.04; the oracle's 1.29) but under the soak's frozen gyro (its rate then moves
+    #: opposite to the chest's own motion) 0.08 and 0.04 fell and 0.15 held (4.4 mm).
     ff_rate_tau_s: float = 0.15
     #: Low-pass time constant (s) of the estimated slope the law uses (0 = none), with a lead
     #: of tau times the filtered rate. Why: each accelerometer update of the filter moves the
@@ -63,6 +66,16 @@ class CoreConfig:
     slope_tau_s: float = 0.1
     #: Clip of that rate (rad/s): the ramp profiles are limited to 60 deg/s.
     ff_rate_max_radps: float = 1.0
+    #: Slew limit (rad/s^2) of that filtered rate: ramps accelerate slowly (the default one at
+    #: 0.1 rad/s^2 peak), a spiking or stuck gyro does not.
+    ff_rate_slew_radps2: float = 1.0
+    #: A first sensor cycle at or after this one means the controller joins a running robot
+    #: (a restart): it starts from the measured posture and seeds the estimator with the slope
+    #: that posture balances (see ``posture_slope``), instead of one accelerometer sample taken
+    #: while the body may still rock (measured after a 0.1 s kill: 12 deg off).
+    join_after_cycles: int = 100
+    #: Std (rad) of that seed: a balanced robot's CoM is within ~5 mm of the target, ~1 deg.
+    join_seed_sigma_rad: float = float(np.radians(1.5))
 
 
 @dataclass
@@ -148,9 +161,24 @@ class ControllerCore:
                 if name not in config.bus_joints:
                     self.q_full[names.index(name)] = value
         self.q_hold: np.ndarray | None = None
+        #: True when the first cycle came after ``join_after_cycles`` (a restart).
+        self.joined = False
         self.A0 = np.eye(3)
         self.A0_rate = np.zeros((3, 3))
+        self._eye3 = np.eye(3)
         self._rate_f = np.zeros(2)
+        self._raw, self._rates = np.zeros(2), np.zeros(2)
+        self._R_ramp_imu, self._p_ramp_imu = np.zeros((3, 3)), np.zeros(3)
+        dt = config.dt_s
+        self._smooth_prm = np.array(
+            [
+                dt / (config.slope_tau_s + dt),
+                dt / (config.ff_rate_tau_s + dt),
+                config.ff_rate_max_radps,
+                config.slope_tau_s,
+                config.ff_rate_slew_radps2 * dt,
+            ]
+        )
         self._slope_f: np.ndarray | None = None
         self.roll = self.pitch = 0.0
         #: The estimator's own output (the law uses a smoothed version, see slope_tau_s).
@@ -162,47 +190,95 @@ class ControllerCore:
     def _slope(self, cycle: int, gyro, accel, flags: int) -> tuple[np.ndarray, int]:
         """A0 for this cycle; also sets ``self.A0_rate`` (dA0/dt, zero when frozen)."""
         v = self.cfg.variant
-        self.A0_rate = np.zeros((3, 3))
         if v == "sesc-flat" or v == "none":
-            return np.eye(3), flags
+            return self._eye3, flags
         if v == "sesc-oracle":
             got = self.slope_source(cycle)
             if got is not None:
                 self.roll, self.pitch = got[0], got[1]
                 self.est_roll, self.est_pitch = self.roll, self.pitch
                 self.A0 = ramp_rotation(self.roll, self.pitch)
-                if len(got) >= 4:
-                    self.A0_rate = ramp_rotation_rate(self.roll, self.pitch, got[2], got[3])
+                self.A0_rate = (
+                    ramp_rotation_rate(self.roll, self.pitch, got[2], got[3])
+                    if len(got) >= 4
+                    else np.zeros((3, 3))
+                )
             else:
                 flags |= FLAG_SLOPE_FROZEN
+                self.A0_rate = np.zeros((3, 3))
             return self.A0, flags
         R_foot_imu, p_foot_chest = sesc.frame_placement(self.model, self.data, self.imu_id)
-        R_ramp_imu = self.R_ramp_foot @ R_foot_imu
-        # IMU position from the ramp's tilt pivot (under the centre of the feet), ramp frame:
-        # lets the filter remove the lever-arm acceleration of the chest.
-        p_foot_imu = p_foot_chest + R_foot_imu @ self._imu_offset
-        p_ramp_imu = self.R_ramp_foot @ (p_foot_imu - self._pivot_foot)
+        # IMU orientation in the ramp frame, and its position from the ramp's tilt pivot (under
+        # the centre of the feet, ramp frame): lets the filter remove the chest's lever-arm
+        # acceleration.
+        R_ramp_imu, p_ramp_imu = self._R_ramp_imu, self._p_ramp_imu
+        K.imu_in_ramp(
+            R_foot_imu, p_foot_chest, self.R_ramp_foot, self._imu_offset, self._pivot_foot,
+            R_ramp_imu, p_ramp_imu,
+        )  # fmt: skip
         est = self.estimator.step(gyro, accel, R_ramp_imu, self.cfg.dt_s, p_ramp_imu_m=p_ramp_imu)
         self.last_estimate = est
         if est.healthy:
-            raw = np.array([float(est.roll_rad), float(est.pitch_rad)])
+            raw = self._raw
+            raw[0], raw[1] = est.roll_rad, est.pitch_rad
             if self._slope_f is None:
                 self._slope_f = raw.copy()
-            a = self.cfg.dt_s / (self.cfg.slope_tau_s + self.cfg.dt_s)
-            self._slope_f += a * (raw - self._slope_f)
-            beta = self.cfg.dt_s / (self.cfg.ff_rate_tau_s + self.cfg.dt_s)
-            lim = self.cfg.ff_rate_max_radps
-            rates = np.clip([float(est.roll_rate_radps), float(est.pitch_rate_radps)], -lim, lim)
-            self._rate_f += beta * (rates - self._rate_f)
-            # Lead: a first-order filter lags a ramp moving at rate v by tau * v.
-            used = self._slope_f + self.cfg.slope_tau_s * self._rate_f
+            rates = self._rates
+            rates[0], rates[1] = est.roll_rate_radps, est.pitch_rate_radps
             self.est_roll, self.est_pitch = float(raw[0]), float(raw[1])
-            self.roll, self.pitch = float(used[0]), float(used[1])
-            self.A0 = ramp_rotation(self.roll, self.pitch)
-            self.A0_rate = ramp_rotation_rate(self.roll, self.pitch, *self._rate_f)
+            # Low-pass with lead (a first-order filter lags a ramp moving at rate v by tau v)
+            self.roll, self.pitch = K.smooth_slope(
+                raw, rates, self._slope_f, self._rate_f, self._smooth_prm, self.A0, self.A0_rate
+            )
         else:
             flags |= FLAG_ESTIMATOR_UNHEALTHY | FLAG_SLOPE_FROZEN
+            self.A0_rate[:] = 0.0
         return self.A0, flags
+
+    def _start_law(self, cycle: int, q_meas: np.ndarray) -> None:
+        """(Re)start the law on the first valid cycle; ``self.q_full`` holds the measurement."""
+        self.law = ComProjectionLaw(
+            self.model,
+            list(self.cfg.bus_joints),
+            self.R_ramp_foot,
+            self.q_full.copy(),
+            self.cfg.law,
+            left_foot=self.cfg.left_foot,
+        )
+        start = self.q_full.copy()
+        self.joined = cycle >= self.cfg.join_after_cycles
+        q_known = self.q_start_full[self.bus_idx]
+        near_known = np.max(np.abs(q_known - q_meas)) < np.radians(self.cfg.start_tolerance_deg)
+        if near_known and not self.joined:
+            start[self.bus_idx] = q_known
+        self.law.reset(start)
+        self._pivot_foot = 0.5 * self.law.p_lf_des
+        self.q_hold = np.clip(start[self.bus_idx], self.lo, self.hi)
+        if self.joined and self.cfg.variant == "sesc-kf":
+            roll, pitch = self.posture_slope(self.q_full)
+            self.estimator.seed(roll, pitch, self.cfg.join_seed_sigma_rad)
+            self._slope_f = np.array([roll, pitch])
+            self._rate_f[:] = 0.0
+            self.roll, self.pitch = self.est_roll, self.est_pitch = roll, pitch
+            self.A0 = ramp_rotation(roll, pitch)
+
+    def posture_slope(self, q_full_rad: np.ndarray) -> tuple[float, float]:
+        """The ramp (roll, pitch) rad under which posture ``q_full_rad`` (model order) puts the
+        CoM's gravity projection on the support centre (the midpoint of the soles).
+
+        A balancing controller leaves the robot in such a posture, so a restarted controller
+        can read the slope from the encoders: with d = R_ramp_foot (c - mid) (ramp frame) and
+        A0 = Rx(roll) Ry(pitch), A0 d is vertical when d / |d| = (-sin p cos r, sin r, cos p cos r).
+        """
+        data = self.model.create_data()
+        c = sesc.com(self.model, data, q_full_rad)  # foot frame (forward kinematics included)
+        _, p_lf = sesc.frame_placement(self.model, data, self.cfg.left_foot)
+        d = self.R_ramp_foot @ (c - 0.5 * p_lf)
+        u = d / np.linalg.norm(d)
+        lim = self.estimator.config.max_tilt_rad if self.estimator is not None else np.pi / 4
+        roll = float(np.clip(np.arcsin(np.clip(u[1], -1.0, 1.0)), -lim, lim))
+        pitch = float(np.clip(np.arctan2(-u[0], u[2]), -lim, lim))
+        return roll, pitch
 
     def hold_command(self, cycle: int, flags: int) -> CycleResult:
         """The command to send when inputs are stale or invalid: hold the last one."""
@@ -217,26 +293,14 @@ class ControllerCore:
             return self.hold_command(cycle, flags | FLAG_BAD_INPUT)
         self.q_full[self.bus_idx] = q_meas
         if self.law is None:
-            self.law = ComProjectionLaw(
-                self.model,
-                list(self.cfg.bus_joints),
-                self.R_ramp_foot,
-                self.q_full.copy(),
-                self.cfg.law,
-                left_foot=self.cfg.left_foot,
-            )
-            start = self.q_full.copy()
-            q_known = self.q_start_full[self.bus_idx]
-            if np.max(np.abs(q_known - q_meas)) < np.radians(self.cfg.start_tolerance_deg):
-                start[self.bus_idx] = q_known
-            self.law.reset(start)
-            self._pivot_foot = 0.5 * self.law.p_lf_des
-            self.q_hold = np.clip(start[self.bus_idx], self.lo, self.hi)
-        sesc.forward_kinematics(self.model, self.data, self.q_full)
+            self._start_law(cycle, q_meas)
+        com_root = sesc.com(self.model, self.data, self.q_full)  # + forward kinematics
         A0, flags = self._slope(cycle, gyro_radps, accel_mps2, flags)
         if self.cfg.variant == "none":
             return CycleResult(cycle, self.q_hold.copy(), STATE_RUN, flags)
-        out = self.law.step(self.q_full, A0, self.cfg.dt_s, A0_rate=self.A0_rate)
+        out = self.law.step(
+            self.q_full, A0, self.cfg.dt_s, A0_rate=self.A0_rate, com_root_m=com_root
+        )
         if out.rate_limited:
             flags |= FLAG_RATE_LIMITED
         if out.limit_clamped:

@@ -21,7 +21,13 @@ from dataclasses import dataclass
 import numpy as np
 
 import sesc
+from controller import _kernels as K
 from controller._kernels import prioritised_step
+from sesc._kernels import ERRORS as _SESC_ERRORS
+
+
+def sesc_error(code: int) -> str:
+    return _SESC_ERRORS.get(code, f"sesc kernel error {code}")
 
 
 @dataclass(frozen=True)
@@ -94,6 +100,33 @@ class ComProjectionLaw:
         self._rows = np.array([0, 1] if self.cfg.mode == "full3d" else [1], dtype=np.intp)
         self.R_lf_des = np.eye(3)
         self.p_lf_des = np.zeros(3)
+        # Compiled path (step): parameters, offsets and buffers prepared once.
+        c = self.cfg
+        self._prm = np.zeros(K.N_PARAMS)
+        self._prm[K.P_COM_GAIN] = c.com_gain_per_s
+        self._prm[K.P_FF] = 1.0 if c.feedforward else 0.0
+        self._prm[K.P_POSTURE_GAIN] = c.posture_gain_per_s
+        self._prm[K.P_FOOT_GAIN] = c.foot_gain_per_s
+        self._prm[K.P_DAMPING] = c.damping_m
+        self._prm[K.P_RATE_LIMIT] = c.rate_limit_radps
+        self._prm[K.P_MAX_ERR] = c.max_com_error_m
+        if c.target_xy_m is not None:
+            self._prm[K.P_TARGET_GIVEN] = 1.0
+            self._prm[K.P_TX], self._prm[K.P_TY] = (float(v) for v in c.target_xy_m)
+        lay = self.data.layout
+        self._lay = np.array([lay["J"], lay["fR"], lay["fp"], lay["fJ"]], dtype=np.int64)
+        self._out = np.zeros(K.N_OUT)
+        self._zero33 = np.zeros((3, 3))
+
+    @property
+    def q_ref_full(self) -> np.ndarray:
+        """Posture-task reference (model order, rad). Assign a new array to change it."""
+        return self._q_ref_full
+
+    @q_ref_full.setter
+    def q_ref_full(self, q: np.ndarray) -> None:
+        self._q_ref_full = np.asarray(q, dtype=float).copy()
+        self._q_ref_c = np.ascontiguousarray(self._q_ref_full[self.idx])
 
     def reset(self, q_full_rad: np.ndarray) -> None:
         """Hold ``q_full_rad``: it becomes the commanded posture and fixes the foot-to-foot pose."""
@@ -117,9 +150,61 @@ class ComProjectionLaw:
         A0: np.ndarray,
         dt_s: float,
         A0_rate: np.ndarray | None = None,
+        com_root_m: np.ndarray | None = None,
     ) -> LawOutput:
         """One control cycle. ``q_meas_full_rad``: measured posture (model order, rad);
-        ``A0_rate``: dA0/dt (1/s) for the feed-forward of the ramp's motion."""
+        ``A0_rate``: dA0/dt (1/s) for the feed-forward of the ramp's motion; ``com_root_m``:
+        the measured posture's CoM in the root frame if the caller has it (saves a pass).
+
+        One compiled call (controller._kernels.law_cycle); :meth:`step_reference` is the same
+        law in numpy, kept as its readable specification (the tests hold them equal)."""
+        if com_root_m is None:
+            com_root_m = sesc.com(self.model, self.data_meas, q_meas_full_rad).copy()
+        prm, out = self._prm, self._out
+        prm[K.P_DT] = dt_s
+        code = K.law_cycle(
+            np.ascontiguousarray(com_root_m, dtype=float),
+            self.q_cmd_full,
+            np.ascontiguousarray(A0, dtype=float),
+            self._zero33 if A0_rate is None else np.ascontiguousarray(A0_rate, dtype=float),
+            self.R_ramp_foot,
+            self.p_lf_des,
+            self.R_lf_des,
+            self.idx,
+            self._rows,
+            self._q_ref_c,
+            self.model._mf,
+            self.model._ff,
+            self.data.buf,
+            self._lay,
+            self.lfoot,
+            prm,
+            self.lo,
+            self.hi,
+            out,
+        )
+        if code:  # only a non-finite commanded posture can get here; keep the last one
+            raise ValueError(f"control law: {sesc_error(code)}")
+        target = out[K.O_TARGET : K.O_TARGET + 2].copy()
+        com_xy = out[K.O_COM : K.O_COM + 2].copy()
+        return LawOutput(
+            q_cmd_rad=self.q_cmd_full[self.idx],
+            target_xy_m=target,
+            com_xy_m=com_xy,
+            error_xy_m=target - com_xy,
+            foot_error_m=float(out[K.O_FOOT]),
+            rate_limited=bool(out[K.O_RATE]),
+            limit_clamped=bool(out[K.O_CLAMP]),
+        )
+
+    def step_reference(
+        self,
+        q_meas_full_rad: np.ndarray,
+        A0: np.ndarray,
+        dt_s: float,
+        A0_rate: np.ndarray | None = None,
+    ) -> LawOutput:
+        """:meth:`step` in numpy (the specification of the compiled kernel)."""
         m, cfg, idx = self.model, self.cfg, self.idx
         G = A0 @ self.R_ramp_foot  # foot frame -> gravity frame
         # Measured CoM projection (closes the loop on the robot's real posture).

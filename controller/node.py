@@ -225,6 +225,8 @@ class ControllerNode:
             res = self.core.hold_command(sync.cycle, FLAG_STALE_SENSORS)
             self._send(res, 0.0)
             self.trace.append(res, 0.0)
+            if self.on_cycle is not None:  # the log shows the hold cycles too
+                self.on_cycle(res, 0.0, self.core)
 
     def run(self) -> dict:
         """Serve until the robot goes quiet (idle timeout) or ``max_cycles``."""

@@ -167,6 +167,48 @@ class SlopeEstimator:
         self._last_nis = float("nan")
         self._good_x = self.x.copy()
         self._good_P = self.P.copy()
+        self._distrust_s = self._distrust_left_s = 0.0
+        self._distrust_var = self._dyn_var
+
+    def seed(
+        self,
+        roll_rad: float,
+        pitch_rad: float,
+        sigma_rad: float,
+        accel_distrust_s: float = 0.5,
+        accel_distrust_sigma_mps2: float = 2.0,
+    ) -> None:
+        """Start from a prior slope instead of the first accelerometer sample.
+
+        For a filter that starts while the body may still be moving (a controller restarted on
+        a running robot): one accelerometer sample then carries the body's own acceleration
+        (measured: 2.5 m/s^2 of rocking gave a 12 deg error). The angles start at the prior
+        (rad, ramp roll and pitch) with std ``sigma_rad``; for ``accel_distrust_s`` of predicted
+        time the accelerometer's dynamic noise is ``accel_distrust_sigma_mps2`` (falling back
+        linearly to the configured one), so the gyro carries the estimate while the body settles.
+        """
+        lim = self.config.max_tilt_rad
+        for name, v in (("roll_rad", roll_rad), ("pitch_rad", pitch_rad)):
+            if not (math.isfinite(v) and abs(v) <= lim):
+                raise ValueError(f"seed {name}={v!r}: accepted finite, |value| <= {lim:.4f} rad")
+        if not (math.isfinite(sigma_rad) and 0.0 < sigma_rad <= math.pi):
+            raise ValueError(f"seed sigma_rad={sigma_rad!r}: accepted 0 < sigma <= pi rad")
+        if not (math.isfinite(accel_distrust_s) and accel_distrust_s >= 0.0):
+            raise ValueError(f"seed accel_distrust_s={accel_distrust_s!r}: accepted >= 0 s")
+        if not (math.isfinite(accel_distrust_sigma_mps2) and accel_distrust_sigma_mps2 > 0.0):
+            raise ValueError(
+                f"seed accel_distrust_sigma_mps2={accel_distrust_sigma_mps2!r}: accepted > 0"
+            )
+        self.reset()
+        self.x[0, 0], self.x[1, 0] = float(roll_rad), float(pitch_rad)
+        self.P[0, 0] = self.P[1, 1] = float(sigma_rad) ** 2
+        self._initialised = True
+        self._reinit_pending = False
+        self._good_x = self.x.copy()
+        self._good_P = self.P.copy()
+        self._start_window()
+        self._distrust_s = self._distrust_left_s = float(accel_distrust_s)
+        self._distrust_var = max((accel_distrust_sigma_mps2 / self._g) ** 2, self._dyn_var)
 
     def _start_window(self) -> None:
         self._x0[:] = self.x
@@ -231,6 +273,8 @@ class SlopeEstimator:
         else:
             self._missing_run = 0
         self._cycles_since_update += 1
+        if self._distrust_left_s > 0.0:
+            self._distrust_left_s = max(self._distrust_left_s - dt, 0.0)
         if self._cycles_since_update >= self.config.accel_update_every:
             self._propagate_cov()
 
@@ -328,6 +372,9 @@ class SlopeEstimator:
         self._cycles_since_update = 0
         self._cov_due = False
         q = self._wq
+        q[1] = self._dyn_var
+        if self._distrust_left_s > 0.0:  # after seed(): the body may still be moving
+            q[1] += (self._distrust_var - self._dyn_var) * self._distrust_left_s / self._distrust_s
         q[3] = self._mem[10] if c.gyro_lpf_tau_s > 0 else 0.0
         q[4] = 1.0 if self._initialised else 0.0
         q[5] = 1.0 if (c.yaw_constraint and self._initialised) else 0.0

@@ -149,3 +149,30 @@ def test_feedforward_matches_the_drift_the_moving_ramp_causes():
     J = fd_jacobian(core, q0, A0 @ core.R_ramp_foot, core.bus_idx)
     np.testing.assert_allclose(J[:2] @ dq / DT, drift, rtol=0.02, atol=1e-7)
     assert np.linalg.norm(drift) > 1e-3  # the check is not vacuous
+
+
+@pytest.mark.parametrize("mode", ["full3d", "frontal"])
+def test_compiled_step_equals_the_numpy_reference(mode):
+    """law.step (one numba call) against law.step_reference (numpy), cycle by cycle, with
+    random measured postures, slopes, slope rates and saturating errors."""
+    from controller.core import ramp_rotation_rate
+
+    cfg = LawConfig(mode=mode, rate_limit_radps=0.5)
+    a, _ = make_core(cfg)
+    b, _ = make_core(cfg)
+    rng = np.random.default_rng(7)
+    saw_rate_limit = False
+    for _ in range(200):
+        qm = a.law.q_cmd_full + rng.normal(0.0, 0.02, a.law.q_cmd_full.size)
+        r, p = rng.normal(0.0, 0.2, 2)
+        A0 = ramp_rotation(r, p)
+        A0_rate = ramp_rotation_rate(r, p, *rng.normal(0.0, 0.3, 2))
+        x = a.law.step(qm, A0, DT, A0_rate=A0_rate)
+        y = b.law.step_reference(qm, A0, DT, A0_rate=A0_rate)
+        np.testing.assert_allclose(x.q_cmd_rad, y.q_cmd_rad, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(x.com_xy_m, y.com_xy_m, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(x.target_xy_m, y.target_xy_m, rtol=0, atol=1e-14)
+        assert x.foot_error_m == pytest.approx(y.foot_error_m, abs=1e-12)
+        assert (x.rate_limited, x.limit_clamped) == (y.rate_limited, y.limit_clamped)
+        saw_rate_limit |= x.rate_limited
+    assert saw_rate_limit
