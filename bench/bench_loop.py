@@ -1,7 +1,8 @@
 """Loop benchmarks: the emulator against an instantly answering peer, the full lockstep loop,
 the controller's compute per cycle, and real-time deadline misses with the period jitter.
 
-    .venv/bin/python bench/bench_loop.py [--seconds 10] [--skip-realtime] [--plot FILE.png]
+    .venv/bin/python bench/bench_loop.py [--seconds 10] [--skip-realtime] [--emulator-only]
+        [--plot FILE.png]
 
 Reference for every ratio is the wall clock (1 kHz): "x real time" = simulated / wall seconds.
 Run on an otherwise idle machine; the figures go to docs/benchmarks.md.
@@ -25,8 +26,11 @@ def _spec(offset: int) -> str:
     return f"udp_multicast:{GROUP}@{30000 + (os.getpid() + offset) % 20000}"
 
 
-def _instant_peer(spec: str, ready, stop) -> None:
-    """Answers every complete sensor packet at once with the default posture (no compute)."""
+def _instant_peer(spec: str, ready, stop, result=None) -> None:
+    """Answers every complete sensor packet at once with the default posture (no compute).
+
+    With `result` (a Queue): puts the process CPU time (s) spent serving, at the end.
+    """
     import canlink
     from robot_emu.hoap3 import COUNTS_PER_RAD, DEFAULT_POSTURE_RAD
 
@@ -36,6 +40,7 @@ def _instant_peer(spec: str, ready, stop) -> None:
     q = np.rint(
         np.array([DEFAULT_POSTURE_RAD[j] for j in contract.bus_joints]) * COUNTS_PER_RAD
     ).astype(np.int64)
+    cpu0 = time.process_time()
     ready.set()
     while not stop.is_set():
         msg = bus.recv(timeout=0.05)
@@ -45,38 +50,59 @@ def _instant_peer(spec: str, ready, stop) -> None:
         if isinstance(ev, canlink.SensorPacket):
             for m in tx.command(canlink.CommandPacket(ev.cycle, q, 0)):
                 bus.send(m)
+    if result is not None:
+        result.put(time.process_time() - cpu0)
     bus.shutdown()
 
 
-def bench_emulator(seconds: float) -> dict:
-    """Emulator cycle (physics + sensors + encoding + bus) in lockstep with an instant peer."""
+def bench_emulator(seconds: float, spec: str | None = None) -> dict:
+    """Emulator cycle (physics + sensors + encoding + bus) in lockstep with an instant peer.
+
+    Besides the wall-clock ratio, the CPU time per cycle of the emulator (its main thread) and
+    of the peer: on a shared machine these show the cost of the work itself, which the wall
+    clock mixes with waiting for a core.
+    """
     from robot_emu.node import EmulatorConfig, EmulatorNode
 
-    spec = _spec(1)
+    spec = spec or _spec(1)
     ctx = mp.get_context("spawn")
-    ready, stop = ctx.Event(), ctx.Event()
-    peer = ctx.Process(target=_instant_peer, args=(spec, ready, stop), daemon=True)
+    ready, stop, result = ctx.Event(), ctx.Event(), ctx.Queue()
+    peer = ctx.Process(target=_instant_peer, args=(spec, ready, stop, result), daemon=True)
     peer.start()
     ready.wait(60)
     node = EmulatorNode(EmulatorConfig(bus=spec, duration_s=seconds, ramp="default"))
+    cpu0 = time.thread_time()
     t0 = time.perf_counter()
     out = node.run()
     wall = time.perf_counter() - t0
+    cpu = time.thread_time() - cpu0
     node.close()
     stop.set()
+    peer_cpu = result.get(timeout=10)
     peer.join(5)
+    n = max(out["cycles"], 1)
     return {
         "sim_s": out["sim_time_s"],
         "wall_s": wall,
         "x_realtime": out["sim_time_s"] / wall,
         "timeouts": out["commands_timed_out"],
+        "wall_us_per_cycle": wall / n * 1e6,
+        "emulator_cpu_us_per_cycle": cpu / n * 1e6,
+        "peer_cpu_us_per_cycle": peer_cpu / n * 1e6,
     }
 
 
-def bench_full_loop(seconds: float, realtime: bool, keep: str | None = None) -> dict:
+def bench_full_loop(
+    seconds: float, realtime: bool, keep: str | None = None, pipeline: bool = False
+) -> dict:
     from hil.runner import RunConfig, run
 
-    cfg = RunConfig(duration_s=seconds, bus=_spec(2 if not realtime else 3), realtime=realtime)
+    cfg = RunConfig(
+        duration_s=seconds,
+        bus=_spec(2 if not realtime else 3 + int(pipeline)),
+        realtime=realtime,
+        pipeline=pipeline,
+    )
     return run(cfg, show_progress=False, out_dir=keep)
 
 
@@ -84,6 +110,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--skip-realtime", action="store_true")
+    ap.add_argument("--emulator-only", action="store_true", help="only the emulator benchmark")
     ap.add_argument("--plot", default="docs/bench/jitter.png")
     args = ap.parse_args()
     print(
@@ -93,13 +120,23 @@ def main() -> None:
     emu = bench_emulator(args.seconds)
     print(
         f"emulator + instant peer : {emu['x_realtime']:.2f}x real time "
-        f"({emu['sim_s']:.1f} s in {emu['wall_s']:.1f} s; target >= 4x)"
+        f"({emu['sim_s']:.1f} s in {emu['wall_s']:.1f} s; target >= 4x); per cycle "
+        f"{emu['wall_us_per_cycle']:.0f} us wall, CPU {emu['emulator_cpu_us_per_cycle']:.0f} us "
+        f"emulator + {emu['peer_cpu_us_per_cycle']:.0f} us peer"
     )
+    if args.emulator_only:
+        return
     full = bench_full_loop(args.seconds, realtime=False)
     print(
         f"full loop, lockstep     : {full['realtime_factor']:.2f}x real time (target >= 2x); "
         f"controller compute p50 {full['cycle_time_p50_us']:.0f} us, "
         f"p99 {full['cycle_time_p99_us']:.0f} us (target p99 <= 300 us)"
+    )
+    pipe = bench_full_loop(args.seconds, realtime=False, pipeline=True)
+    print(
+        f"full loop, pipelined    : {pipe['realtime_factor']:.2f}x real time (--pipeline); "
+        f"controller compute p50 {pipe['cycle_time_p50_us']:.0f} us, "
+        f"p99 {pipe['cycle_time_p99_us']:.0f} us"
     )
     if not args.skip_realtime:
         with tempfile.TemporaryDirectory() as keep:

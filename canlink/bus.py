@@ -1,12 +1,28 @@
-"""Opening a python-can bus from a one-line spec string (see docs/protocol.md, "Buses")."""
+"""Opening a python-can bus from a one-line spec string (see docs/protocol.md, "Buses").
+
+udp_multicast specs open `LocalUdpMulticastBus`: python-can's udp_multicast on the wire (one
+msgpack map per datagram, so stock python-can peers and it hear each other), cheaper per frame,
+and without the echo of its own frames.
+"""
 
 from __future__ import annotations
 
+import ctypes
 import importlib.util
 import ipaddress
+import select
 import socket
+import struct
+import time
 
 import can
+from can.interfaces.udp_multicast import UdpMulticastBus
+from can.interfaces.udp_multicast.utils import pack_message
+
+try:
+    import msgpack
+except ImportError:  # udp_multicast specs then fail in _parse with a one-line message
+    msgpack = None
 
 DEFAULT_BUS_SPEC = "udp_multicast:ff11:7079:7468:6f6e:6465:6d6f:6d63:6173@43113"
 """Interface-local IPv6 multicast: no root, no kernel module, never leaves the host."""
@@ -85,15 +101,18 @@ def open_bus_check(spec: str) -> None:
 def open_bus(spec: str, *, fd: bool = True, receive_own_messages: bool = False) -> can.BusABC:
     """Open the bus named by `spec` (see module doc); fd=True opens it for CAN FD frames.
 
-    udp_multicast always loops frames back to the sender's own socket, whatever
-    `receive_own_messages` says: receivers filter their own IDs.
+    On every interface a node hears its own frames only with receive_own_messages=True (on
+    udp_multicast that is `LocalUdpMulticastBus`'s doing: stock python-can always echoes them).
+    Receivers still ignore their own IDs, for buses opened any other way.
     """
     interface, channel, kwargs = _parse(spec)
     try:
         if interface is None:
             return can.Bus()
         if interface == "udp_multicast":
-            return can.Bus(interface=interface, channel=channel, fd=fd, hop_limit=1, **kwargs)
+            return LocalUdpMulticastBus(
+                channel, fd=fd, hop_limit=1, receive_own_messages=receive_own_messages, **kwargs
+            )
         if interface == "virtual":
             protocol = can.CanProtocol.CAN_FD if fd else can.CanProtocol.CAN_20
             return can.Bus(
@@ -110,3 +129,146 @@ def open_bus(spec: str, *, fd: bool = True, receive_own_messages: bool = False) 
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise BusSpecError(f"bus spec {spec!r}: cannot open ({first})") from exc
+
+
+# --- udp_multicast ------------------------------------------------------------------------
+
+
+_MSG_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
+_TIMESPEC = struct.Struct("@ll")
+_SO_ATTACH_FILTER = getattr(socket, "SO_ATTACH_FILTER", 26)
+
+
+def _drop_source_port(sock: socket.socket, port: int) -> bool:
+    """Attach a classic BPF filter to UDP socket `sock` that drops datagrams from source port
+    `port` (a UDP socket filter sees the UDP header at offset 0). False if not possible."""
+    prog = (
+        (0x28, 0, 0, 0),  # ldh [0]            source port
+        (0x15, 0, 1, port),  # jeq #port, 0, 1
+        (0x06, 0, 0, 0),  # ret #0             drop
+        (0x06, 0, 0, 0xFFFFFFFF),  # ret #-1   keep whole
+    )
+    code = ctypes.create_string_buffer(b"".join(struct.pack("HBBI", *i) for i in prog))
+    try:  # struct sock_fprog {unsigned short len; struct sock_filter *filter;}; copied in
+        fprog = struct.pack("HP", len(prog), ctypes.addressof(code))
+        sock.setsockopt(socket.SOL_SOCKET, _SO_ATTACH_FILTER, fprog)
+    except OSError:
+        return False
+    return True
+
+
+class LocalUdpMulticastBus(UdpMulticastBus):
+    """python-can's udp_multicast with the same datagrams, cheaper per frame, no own echo.
+
+    Wire: each datagram is python-can's msgpack map of one Message (its own pack_message), so
+    stock ``can.Bus(interface="udp_multicast")`` peers and this bus exchange frames both ways.
+
+    Differences from the stock bus, all local to this process:
+
+    - Frames go out of a second socket on an ephemeral port, so their UDP source port is this
+      bus's own (stock peers send from the group port). Datagrams from that port are this bus's
+      own frames looped back by the multicast group: a socket filter drops them in the kernel
+      (recv drops them too, where the filter cannot be attached), unless
+      ``receive_own_messages=True`` (stock python-can always hands them back and refuses True).
+    - recv reads at once when a datagram is waiting and only waits in select() when none is.
+    - Received Messages are built without python-can's ``check=True`` validation (stock raises
+      CanOperationError on an inconsistent frame); receivers check ID, length and CRC anyway.
+    """
+
+    def __init__(
+        self,
+        channel: str = UdpMulticastBus.DEFAULT_GROUP_IPv6,
+        port: int = DEFAULT_UDP_PORT,
+        hop_limit: int = 1,
+        receive_own_messages: bool = False,
+        fd: bool = True,
+        **kwargs,
+    ) -> None:
+        super().__init__(channel=channel, port=port, hop_limit=hop_limit, fd=fd, **kwargs)
+        mc = self._multicast
+        self._rx = mc._socket
+        self._dest = mc._send_destination
+        self._keep_own = bool(receive_own_messages)
+        family = self._rx.family
+        tx = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            hops = struct.pack("@I", hop_limit)
+            if family == socket.AF_INET6:
+                tx.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS, hops)
+                tx.bind(("::", 0))
+            else:
+                tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, hops)
+                tx.bind(("0.0.0.0", 0))
+            self.own_port: int = tx.getsockname()[1]
+            """UDP source port of this bus's frames (never the group port: that one is bound)."""
+        except OSError as exc:
+            tx.close()
+            mc.shutdown()
+            raise can.CanInitializationError("could not create the sending socket") from exc
+        self._tx = tx
+        self.kernel_filter = not self._keep_own and _drop_source_port(self._rx, self.own_port)
+        """True if the kernel drops the own frames (else recv does, one system call each)."""
+        self._ancsize = mc.received_ancillary_buffer_size
+        self._bufsize = mc.max_buffer
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.is_fd and self._can_protocol is not can.CanProtocol.CAN_FD:
+            raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
+        data = pack_message(msg)
+        try:
+            if self._tx.sendto(data, self._dest) < len(data):
+                raise can.CanTimeoutError()
+        except OSError as exc:
+            raise can.CanOperationError("failed to send via socket") from exc
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        sock, own, keep_own = self._rx, self.own_port, self._keep_own
+        deadline = None
+        while True:
+            try:
+                data, anc, _, addr = sock.recvmsg(self._bufsize, self._ancsize, _MSG_DONTWAIT)
+            except BlockingIOError:
+                wait = None
+                if timeout is not None:
+                    now = time.monotonic()
+                    if deadline is None:
+                        deadline = now + timeout
+                    wait = deadline - now
+                    if wait <= 0:
+                        return None, False
+                try:
+                    if not select.select((sock,), (), (), wait)[0]:
+                        return None, False
+                except OSError as exc:
+                    raise can.CanOperationError(f"Failed to wait for IP/UDP socket: {exc}") from exc
+                continue
+            except OSError as exc:
+                raise can.CanOperationError("failed to receive via socket") from exc
+            if addr[1] == own and not keep_own:
+                continue
+            try:
+                fields = msgpack.unpackb(data, raw=False)
+                if anc:
+                    sec, nsec = _TIMESPEC.unpack_from(anc[0][2])
+                    fields["timestamp"] = sec + nsec * 1e-9
+                else:
+                    fields["timestamp"] = time.time()
+                msg = can.Message(**fields)
+            except Exception as exc:
+                raise can.CanOperationError("could not unpack received message") from exc
+            if msg.is_fd and self._can_protocol is not can.CanProtocol.CAN_FD:
+                continue  # as the stock bus: an FD frame does not exist on a classic bus
+            return msg, False
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """As BusABC.recv; without filters it skips BusABC's retry loop (the wait is here)."""
+        if self._filters is not None:
+            return super().recv(timeout)
+        return self._recv_internal(timeout)[0]
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        try:
+            self._tx.close()
+        except OSError:
+            pass

@@ -82,6 +82,7 @@ class WireModel:
         self._seq = 0
         self._free_at = -math.inf
         self._current: tuple[float, float, can.Message, WireTimeBus] | None = None
+        self.last_end_s = -math.inf
 
     @classmethod
     def for_contract(cls, contract, **kw) -> WireModel:
@@ -133,6 +134,7 @@ class WireModel:
             if end > now:
                 return
             self._current = None
+            self.last_end_s = end  # for observers: when the frame just delivered ended
             via._deliver(msg)
             lat = end - t_q
             st = self.stats
@@ -196,5 +198,149 @@ class WireTimeBus(can.BusABC):
     def shutdown(self) -> None:
         if not self._is_shutdown:
             self.flush()
+            self.inner.shutdown()
+        super().shutdown()
+
+
+class _Sink:
+    """A WireModel endpoint that only records deliveries (the frames travel on regardless)."""
+
+    def __init__(self, on_delivery: Callable[[can.Message, float], None], wire: WireModel):
+        self._on, self._wire = on_delivery, wire
+
+    def _deliver(self, msg: can.Message) -> None:
+        self._on(msg, self._wire.last_end_s)
+
+
+class LockstepWireBus(can.BusABC):
+    """Wire timing for lockstep runs, on the robot's side of the bus, in simulated time.
+
+    The robot sees every frame of a two-node bus (its own as it sends them, the others as they
+    arrive), so it can replay each cycle on a `WireModel`: its frames are queued when cycle k
+    starts (t = k * cycle_s, from the SYNC it sends), the other nodes' frames once the cycle's
+    sensor packet has fully arrived plus ``peer_latency_s`` (their compute time). A frame
+    another node sent that ends on the wire more than ``deadline_s`` after its cycle began
+    missed its deadline: it is counted and dropped, as on a real bus where it arrives in the
+    next cycle. Frames still queued carry over into the next cycle, so an overloaded bus
+    shows up as growing latency and missed commands. Wall-clock delivery is not delayed.
+    """
+
+    def __init__(
+        self,
+        inner: can.BusABC,
+        contract,
+        *,
+        nominal_bitrate: float | None = None,
+        data_bitrate: float | None = None,
+        peer_latency_s: float = 2e-4,
+        deadline_s: float | None = None,
+        **kwargs,
+    ) -> None:
+        if not (math.isfinite(peer_latency_s) and 0.0 <= peer_latency_s < 1.0):
+            raise WireTimeError(f"peer_latency_s {peer_latency_s!r}: accepted 0 <= s < 1")
+        self.inner = inner
+        self.cycle_s = float(contract.cycle_s)
+        self.deadline_s = self.cycle_s if deadline_s is None else float(deadline_s)
+        if not (math.isfinite(self.deadline_s) and self.deadline_s > 0):
+            raise WireTimeError(f"deadline_s {deadline_s!r}: accepted > 0 s")
+        self.peer_latency_s = float(peer_latency_s)
+        self._now = 0.0
+        self.wire = WireModel(
+            nominal_bitrate or contract.nominal_bitrate,
+            data_bitrate or (contract.data_bitrate if contract.is_fd else None),
+            fd=contract.is_fd,
+            clock=lambda: self._now,
+        )
+        self._own = {sp.frame_id for sp in contract.specs.values() if sp.sender == "ROBOT"}
+        self._rx = contract.controller_rx()  # the robot's frames as delivered: sensor packets
+        self._sync_rx = contract.controller_rx()  # the robot's SYNCs as sent: cycle starts
+        self._sync_id = contract.specs["SYNC"].frame_id
+        self._robot_sink = _Sink(self._robot_delivered, self.wire)
+        self._peer_sink = _Sink(self._peer_delivered, self.wire)
+        self._t0 = 0.0
+        self._sensors_at = 0.0
+        self._peer_end = 0.0
+        self.frames_late = 0
+        self.late_by_id: dict[str, int] = {}
+        self.late_first: list[dict] = []
+        self.peer_frames = 0
+        self.peer_latency_max_s = 0.0
+        self.channel_info = f"LockstepWireBus({getattr(inner, 'channel_info', '?')})"
+        super().__init__(channel=getattr(inner, "channel", None), **kwargs)
+
+    @property
+    def protocol(self) -> can.CanProtocol:
+        return getattr(self.inner, "protocol", can.CanProtocol.CAN_FD)
+
+    def _robot_delivered(self, msg: can.Message, end_s: float) -> None:
+        ev = self._rx.feed(msg)
+        if ev is not None and type(ev).__name__ == "SensorPacket":
+            self._sensors_at = end_s
+
+    def _peer_delivered(self, msg: can.Message, end_s: float) -> None:
+        self._peer_end = end_s
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.arbitration_id == self._sync_id:
+            ev = self._sync_rx.feed(msg)
+            if ev is not None:
+                self._t0 = ev.cycle * self.cycle_s
+        if msg.arbitration_id in self._own:
+            self._now = max(self._now, self._t0)
+        self.wire.enqueue(msg, self._robot_sink)
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        msg = self.inner.recv(timeout=timeout)
+        if msg is None or msg.arbitration_id in self._own:  # own frames echoed by the transport
+            return msg, False
+        # Another node's frame: it can go on the wire once this cycle's sensors have arrived.
+        while self.wire.pending and self._sensors_at < self._t0:
+            nxt = self.wire.next_delivery_s()
+            if nxt is None:
+                break
+            self._now = max(self._now, nxt)
+            self.wire.advance(self._now)
+        self._now = max(self._now, max(self._sensors_at, self._t0) + self.peer_latency_s)
+        self._peer_end = math.nan
+        self.wire.enqueue(msg, self._peer_sink)
+        while math.isnan(self._peer_end):
+            nxt = self.wire.next_delivery_s()
+            self._now = max(self._now, nxt)
+            self.wire.advance(self._now)
+        lat = self._peer_end - self._t0
+        self.peer_frames += 1
+        self.peer_latency_max_s = max(self.peer_latency_max_s, lat)
+        if lat > self.deadline_s + 1e-12:
+            self.frames_late += 1
+            key = f"0x{msg.arbitration_id:03X}"
+            self.late_by_id[key] = self.late_by_id.get(key, 0) + 1
+            if len(self.late_first) < 10:
+                self.late_first.append(
+                    {"cycle": round(self._t0 / self.cycle_s), "id": key, "latency_s": lat}
+                )
+            return None, False
+        return msg, False
+
+    def report(self) -> dict:
+        """Wire statistics for run summaries (times in s)."""
+        st = self.wire.stats
+        return {
+            "nominal_bitrate": self.wire.nominal,
+            "data_bitrate": self.wire.data,
+            "deadline_s": self.deadline_s,
+            "peer_latency_s": self.peer_latency_s,
+            "frames": st.frames,
+            "load_pct": round(100.0 * st.busy_s / max(self._t0 + self.cycle_s, 1e-9), 2),
+            "peer_frames": self.peer_frames,
+            "peer_frames_late": self.frames_late,
+            "late_by_id": dict(self.late_by_id),
+            "late_first": list(self.late_first),
+            "peer_latency_max_s": self.peer_latency_max_s,
+            "queue_max": st.queue_max,
+        }
+
+    def shutdown(self) -> None:
+        if not self._is_shutdown:
             self.inner.shutdown()
         super().shutdown()

@@ -186,6 +186,33 @@ class ControllerCore:
         lo = np.asarray(tree.lower_rad, dtype=float)[self.bus_idx]
         hi = np.asarray(tree.upper_rad, dtype=float)[self.bus_idx]
         self.lo, self.hi = lo, hi
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run every compiled kernel once on throwaway state, so the first real cycle does not
+        pay numba's compile (or cache load) time: seconds on a fresh checkout, during which a
+        lockstep robot steps on without commands."""
+        law = ComProjectionLaw(
+            self.model,
+            list(self.cfg.bus_joints),
+            self.R_ramp_foot,
+            self.q_start_full,
+            self.cfg.law,
+            left_foot=self.cfg.left_foot,
+        )
+        law.reset(self.q_start_full)
+        law.step(self.q_start_full, np.eye(3), self.cfg.dt_s, A0_rate=np.zeros((3, 3)))
+        z2, z33 = np.zeros(2), np.zeros((3, 3))
+        K.smooth_slope(z2, z2.copy(), z2.copy(), z2.copy(), self._smooth_prm, z33, z33.copy())
+        K.imu_in_ramp(
+            np.eye(3), np.zeros(3), self.R_ramp_foot, self._imu_offset, np.zeros(3), z33,
+            np.zeros(3),
+        )  # fmt: skip
+        if self.estimator is not None:
+            g = np.array([0.0, 0.0, 9.80665])
+            est = estimator.SlopeEstimator(self.estimator.config)
+            for _ in range(12):  # predict, accelerometer window and its update
+                est.step(np.zeros(3), g, np.eye(3), self.cfg.dt_s, p_ramp_imu_m=np.zeros(3))
 
     def _slope(self, cycle: int, gyro, accel, flags: int) -> tuple[np.ndarray, int]:
         """A0 for this cycle; also sets ``self.A0_rate`` (dA0/dt, zero when frozen)."""

@@ -9,12 +9,18 @@ from __future__ import annotations
 
 import multiprocessing as mp
 
+#: Cycles the cell keeps: a pipelined robot (command_delay_cycles 1) publishes up to two cycles
+#: ahead of the controller, so the cycle the controller asks for must still be there.
+SLOTS = 8
+
 
 def make_cell(ctx=None):
-    """A shared (cycle, roll, pitch, roll_rate, pitch_rate) cell (rad, rad/s); cycle -1 at first."""
+    """A shared ring of SLOTS (cycle, roll, pitch, roll_rate, pitch_rate) records (rad, rad/s);
+    cycle -1 at first."""
     ctx = ctx or mp.get_context("spawn")
-    cell = ctx.Array("d", 5, lock=False)
-    cell[0] = -1.0
+    cell = ctx.Array("d", 5 * SLOTS, lock=False)
+    for i in range(SLOTS):
+        cell[5 * i] = -1.0
     return cell
 
 
@@ -22,11 +28,13 @@ def writer(cell):
     """Emulator-side hook: ``on_truth(cycle, truth)``."""
 
     def on_truth(cycle: int, truth) -> None:
-        cell[1] = float(truth.ramp_roll_rad)
-        cell[2] = float(truth.ramp_pitch_rad)
-        cell[3] = float(truth.ramp_roll_rate_radps)
-        cell[4] = float(truth.ramp_pitch_rate_radps)
-        cell[0] = float(cycle)
+        b = 5 * (cycle % SLOTS)
+        cell[b] = -1.0  # invalid while it is rewritten
+        cell[b + 1] = float(truth.ramp_roll_rad)
+        cell[b + 2] = float(truth.ramp_pitch_rad)
+        cell[b + 3] = float(truth.ramp_roll_rate_radps)
+        cell[b + 4] = float(truth.ramp_pitch_rate_radps)
+        cell[b] = float(cycle)
 
     return on_truth
 
@@ -36,8 +44,10 @@ def reader(cell):
     None if the cell does not hold that cycle."""
 
     def slope(cycle: int):
-        if int(cell[0]) != cycle:
+        b = 5 * (cycle % SLOTS)
+        if int(cell[b]) != cycle:
             return None
-        return float(cell[1]), float(cell[2]), float(cell[3]), float(cell[4])
+        out = float(cell[b + 1]), float(cell[b + 2]), float(cell[b + 3]), float(cell[b + 4])
+        return out if int(cell[b]) == cycle else None
 
     return slope

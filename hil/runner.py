@@ -41,9 +41,17 @@ class RunConfig:
     lockstep_timeout_s: float = 1.0
     #: SecOC key (hex) given to both nodes (fd only; docs/security.md); None: off.
     secoc_key: str | None = None
+    #: Wire timing (canlink.wiretime.LockstepWireBus keyword arguments, e.g. data_bitrate,
+    #: peer_latency_s; {} = the DBC's bitrates); None: off. Lockstep only.
+    wire_timing: dict | None = None
+    #: Pipelined lockstep (EmulatorConfig.command_delay_cycles = 1): the robot steps while the
+    #: controller computes; commands act one cycle later. Lockstep only.
+    pipeline: bool = False
 
 
-def _emulator_main(cfg: dict, out_dir: str, progress, cell, ready, rec=None, inject=None) -> None:
+def _emulator_main(
+    cfg: dict, out_dir: str, progress, cell, ready, rec=None, inject=None, wire=None
+) -> None:
     from robot_emu.node import EmulatorConfig, EmulatorNode
 
     # --- recording (hil/recording): tap the robot's bus and its cycle hook ---
@@ -65,6 +73,16 @@ def _emulator_main(cfg: dict, out_dir: str, progress, cell, ready, rec=None, inj
         holder: list = []
         bus = inj.wrap_bus(raw, lambda: holder[0].world.t_s if holder else 0.0)
     # --- end faults ---
+    # --- wire timing (canlink.wiretime): the robot replays each cycle on a wire model. Outside
+    # the fault wrappers, so it sees every frame the node sends (a dropped SYNC would leave it
+    # on the wrong cycle) and the frames the faults let through.
+    wire_bus = None
+    if wire is not None:
+        from canlink.wiretime import LockstepWireBus
+
+        contract = canlink.load_contract(profile=cfg["profile"])
+        raw = bus if bus is not None else canlink.open_bus(cfg["bus"], fd=contract.is_fd)
+        bus = wire_bus = LockstepWireBus(raw, contract, **wire)
     node = EmulatorNode(EmulatorConfig(**cfg), bus=bus)
     if tel is not None:
         node.on_cycle = emulator_hook(node, tel)
@@ -86,7 +104,10 @@ def _emulator_main(cfg: dict, out_dir: str, progress, cell, ready, rec=None, inj
     finally:
         node.trace.save(os.path.join(out_dir, "truth.npz"))
         with open(os.path.join(out_dir, "emulator.json"), "w") as f:
-            json.dump(node.summary(), f)
+            emu_summary = node.summary()
+            if wire_bus is not None:
+                emu_summary["wire"] = wire_bus.report()
+            json.dump(emu_summary, f)
         node.close()
         if inj is not None:  # faults
             inj.save(os.path.join(out_dir, "faults_robot.json"))
@@ -94,6 +115,8 @@ def _emulator_main(cfg: dict, out_dir: str, progress, cell, ready, rec=None, inj
         if tel is not None:  # recording
             tel.close()
             bus.shutdown()
+        if wire_bus is not None and tel is None:  # (with recording, bus is the wire bus)
+            wire_bus.shutdown()
     progress.value = summary["cycles"]
 
 
@@ -157,6 +180,7 @@ def node_configs(cfg, *, realtime: bool = False, gui: bool = False) -> tuple[dic
         "gui": gui,
         "lockstep_timeout_s": cfg.lockstep_timeout_s,
         "world_overrides": {"solver": dict(cfg.world)} if cfg.world else {},
+        "command_delay_cycles": 1 if getattr(cfg, "pipeline", False) else 0,
     }
     ctrl_cfg = {
         "urdf_path": HOAP3_URDF,
@@ -170,6 +194,27 @@ def node_configs(cfg, *, realtime: bool = False, gui: bool = False) -> tuple[dic
     if cfg.secoc_key is not None:  # SecOC
         emu_cfg["secoc_key"] = ctrl_cfg["secoc_key"] = cfg.secoc_key
     return emu_cfg, ctrl_cfg
+
+
+_WIRE_KEYS = ("nominal_bitrate", "data_bitrate", "peer_latency_s", "deadline_s")
+
+
+def check_wire_timing(wire: dict, realtime: bool = False) -> None:
+    """One-line UserError for a wire-timing setting the LockstepWireBus would refuse."""
+    if realtime:
+        raise UserError("--wire-timing: lockstep only (in real time the wire is the real bus)")
+    bad = set(wire) - set(_WIRE_KEYS)
+    if bad:
+        raise UserError(f"wire timing: unknown keys {sorted(bad)}; accepted {list(_WIRE_KEYS)}")
+    for key, lo, hi in (
+        ("nominal_bitrate", 1e3, 1e8),
+        ("data_bitrate", 1e3, 1e8),
+        ("peer_latency_s", 0.0, 0.999),
+        ("deadline_s", 1e-6, 1.0),
+    ):
+        v = wire.get(key)
+        if v is not None and not (isinstance(v, int | float) and lo <= v <= hi):
+            raise UserError(f"wire timing {key} {v!r}: accepted {lo:g}..{hi:g}")
 
 
 def validate(cfg: RunConfig) -> None:
@@ -193,6 +238,10 @@ def validate(cfg: RunConfig) -> None:
         )
     if cfg.ramp != "default":
         parse_ramp(cfg.ramp, seed=cfg.seed)
+    if cfg.wire_timing is not None:
+        check_wire_timing(cfg.wire_timing, realtime=bool(getattr(cfg, "realtime", False)))
+    if cfg.pipeline and getattr(cfg, "realtime", False):
+        raise UserError("--pipeline: lockstep only (in real time the bus sets the timing)")
     if cfg.secoc_key is not None:  # SecOC
         from canlink.secoc import SecOCError, parse_key
 
@@ -271,7 +320,7 @@ def run(
         raise UserError("controller process did not start within 120 s")
     emu = ctx.Process(
         target=_emulator_main,
-        args=(emu_cfg, out_dir, progress, cell, emu_ready, rec),
+        args=(emu_cfg, out_dir, progress, cell, emu_ready, rec, None, cfg.wire_timing),
         daemon=True,
     )
     t0 = time.perf_counter()
@@ -326,6 +375,7 @@ def run(
     out["seed"] = cfg.seed
     out["profile"] = cfg.profile
     out["mode"] = emu_cfg["mode"]
+    out["wire"] = emu_sum.get("wire")
     if own_dir:
         shutil.rmtree(out_dir, ignore_errors=True)
     else:

@@ -71,6 +71,10 @@ class SoakConfig:
     restart_warmup_s: float = 0.0
     law: dict = field(default_factory=dict)
     world: dict = field(default_factory=dict)
+    #: wire timing (see RunConfig.wire_timing); None: off
+    wire_timing: dict | None = None
+    #: pipelined lockstep (see RunConfig.pipeline)
+    pipeline: bool = False
 
 
 def _ctr(arr) -> dict[str, int]:
@@ -102,6 +106,8 @@ def run_soak(
         law=dict(cfg.law),
         world=dict(cfg.world),
         lockstep_timeout_s=cfg.lockstep_timeout_s,
+        wire_timing=cfg.wire_timing,
+        pipeline=cfg.pipeline,
     )
     runner.validate(rcfg)
     canlink.open_bus_check(cfg.bus)
@@ -185,6 +191,7 @@ def run_soak(
             emu_ready,
             rec,
             {"spec": spec, "shared": sh_robot, "gate": gate},
+            cfg.wire_timing,
         ),
         daemon=True,
     )
@@ -325,7 +332,9 @@ def run_soak(
             with open(p) as f:
                 events += json.load(f)["events"]
     rogue_frames = {"forged": int(rogue_counts[0]), "replayed": int(rogue_counts[1])}
-    recon = reconcile(injected, len(kill_log), sum(rogue_frames.values()))
+    wire = emu_sum.get("wire")
+    late = wire["peer_frames_late"] if wire else 0
+    recon = reconcile(injected, len(kill_log), sum(rogue_frames.values()), wire_late=late)
     responses = [
         evaluate_episode(
             e,
@@ -361,6 +370,7 @@ def run_soak(
                 "commands_rejected",
             )
         },
+        "wire": wire,
         "counters": injected,
         "reconciliation": recon,
         "episodes": responses,
@@ -447,12 +457,13 @@ def _slope_error_max(truth: dict, ctrl: dict, exclude: list[tuple[float, float]]
     return round(float(np.degrees(max(np.max(np.abs(dr)), np.max(np.abs(dp))))), 4)
 
 
-def reconcile(injected: dict, kills: int, rogue: int) -> dict:
+def reconcile(injected: dict, kills: int, rogue: int, wire_late: int = 0) -> dict:
     """Every frame a receiver lost or rejected must be explained by an injection.
 
     injected[node]: that node's injector counts (faults on frames it sent) and its receiver
     counts (rx_*). Frames sent by the robot are received by the controller and vice versa;
-    babble reaches both; a controller restart resets its E2E counters (allowance per ID).
+    babble reaches both; a controller restart resets its E2E counters (allowance per ID);
+    frames the wire model delivered after their deadline (``wire_late``) never reach the robot.
     """
     out: dict = {"ok": True, "unexplained": [], "checks": []}
     babble = injected["robot"]["babble"] + injected["controller"]["babble"]
@@ -468,6 +479,7 @@ def reconcile(injected: dict, kills: int, rogue: int) -> dict:
             + tx["reordered"]
             + tx["delayed"]
             + 127 * (restart + extra)
+            + (wire_late if rx_node == "robot" else 0)
         )
         checks = [
             ("lost", rx["rx_lost"], gaps),

@@ -140,10 +140,10 @@ class ServoBank:
         if q.shape != (hoap3.N_BUS,):
             self.rejected += 1
             return CommandResult(False, 0, f"expected {hoap3.N_BUS} values, got shape {q.shape}")
-        if not np.all(np.isfinite(q)):
+        if not np.isfinite(q).all():
             self.rejected += 1
             return CommandResult(False, 0, "non-finite value (NaN or inf)")
-        clipped = np.clip(q, self.lower_rad, self.upper_rad)
+        clipped = np.minimum(np.maximum(q, self.lower_rad), self.upper_rad)  # np.clip, cheaper
         n = int(np.count_nonzero(clipped != q))
         self.clamped += n
         self._target = clipped

@@ -54,6 +54,17 @@ class EmulatorConfig:
     world_overrides: dict = field(default_factory=dict)
     #: SecOC key (hex, docs/security.md): accept only authenticated, fresh commands (fd only).
     secoc_key: str | None = None
+    #: Lockstep: 0 = the command answering cycle k's sensors is applied from cycle k (strict);
+    #: 1 = from cycle k + 1 (pipelined lockstep: the robot steps its physics while the controller
+    #: computes, one cycle of transport delay as on a real bus; still deterministic).
+    command_delay_cycles: int = 0
+
+    def __post_init__(self) -> None:
+        if self.command_delay_cycles not in (0, 1):
+            raise ValueError(
+                f"command_delay_cycles={self.command_delay_cycles!r}: accepted 0 (strict "
+                "lockstep) or 1 (pipelined)"
+            )
 
 
 @dataclass
@@ -126,6 +137,7 @@ class EmulatorNode:
         self.trace = EmulatorTrace()
         self._stop = False
         self._missed_in_row = 0
+        self._early: canlink.CommandPacket | None = None  # pipelined: next cycle's command
         #: Optional hook ``on_truth(cycle, truth)`` (orchestration only; never on the bus).
         self.on_truth: Callable[[int, object], None] | None = None
         #: Optional hook ``on_cycle(cycle, truth, readings, targets_rad, command_or_None)``
@@ -134,12 +146,19 @@ class EmulatorNode:
 
     # -- bus helpers ----------------------------------------------------------------------
     def _send(self, msgs: list[can.Message]) -> None:
+        send = self.bus.send
         for msg in msgs:
-            self.bus.send(msg)
+            send(msg)
         self.stats.frames_sent += len(msgs)
 
     def _poll(self, timeout_s: float, cycle: int) -> canlink.CommandPacket | None:
         """Receive until the command for ``cycle`` arrives or ``timeout_s`` passes."""
+        early = self._early
+        if early is not None and early.cycle <= cycle:
+            self._early = None
+            if early.cycle == cycle:
+                return early
+            self.stats.commands_late += 1
         deadline = time.monotonic() + timeout_s
         while True:
             remaining = deadline - time.monotonic()
@@ -150,13 +169,16 @@ class EmulatorNode:
                 if cmd is not None:
                     if cmd.cycle == cycle:
                         return cmd
+                    if cmd.cycle > cycle:  # pipelined: the next cycle's, while this one is lost
+                        self._early = cmd
+                        return None
                     self.stats.commands_late += 1
                     continue
             if remaining <= 0:
                 return None
 
     def _publish(self, cycle: int, readings) -> None:
-        self._send(self.tx.sync(cycle))
+        frames = self.tx.sync(cycle)
         pkt = canlink.SensorPacket(
             cycle=cycle,
             q_counts=np.asarray(readings.encoder_counts)[self._bus_idx],
@@ -164,7 +186,7 @@ class EmulatorNode:
             accel_counts=readings.accel_counts,
             fsr_counts=readings.fsr_counts,
         )
-        self._send(self.tx.sensors(pkt))
+        frames += self.tx.sensors(pkt)
         if cycle % self.cfg.status_every == 0:
             hold = self.servos.hold
             status = canlink.StatusPacket(
@@ -178,7 +200,15 @@ class EmulatorNode:
                 frames_rejected=self.rx.stats.total_rejected,
                 deadline_misses=self.stats.deadline_misses,
             )
-            self._send(self.tx.status(status))
+            frames += self.tx.status(status)
+        self._send(frames)
+
+    def _command_rad(self, q_counts: np.ndarray) -> np.ndarray:
+        """Full 21-joint target (rad) of a command's counts; joints off the profile keep the
+        default posture."""
+        q = self._cmd_full.copy()
+        q[self._bus_idx] = np.asarray(q_counts, dtype=float) / self.counts_per_rad
+        return q
 
     # -- main loop ------------------------------------------------------------------------
     def stop(self) -> None:
@@ -187,7 +217,7 @@ class EmulatorNode:
 
     def run(self, progress: Callable[[int, int], None] | None = None) -> dict:
         """Run for the configured duration; return the summary (see :meth:`summary`)."""
-        cfg, world = self.cfg, self.world
+        cfg, world, stats, trace = self.cfg, self.world, self.stats, self.trace
         n_cycles = int(round(cfg.duration_s / self.contract.cycle_s))
         dt = self.contract.cycle_s
         t0_wall = time.perf_counter()
@@ -196,17 +226,25 @@ class EmulatorNode:
             if self._stop:
                 break
             readings = world.sense()
-            truth = world.truth()
-            if self.on_truth is not None:
+            truth = None
+            if self.on_truth is not None:  # the oracle reads it when it handles cycle k
+                truth = world.truth()
                 self.on_truth(k, truth)
             self._publish(k, readings)
-            if cfg.mode == "lockstep":
-                wait = cfg.lockstep_timeout_s if self.stats.connected else cfg.connect_timeout_s
+            # While the controller computes: the truth of cycle k (the world does not move
+            # until the command is in) and the truth half of its trace row.
+            if truth is None:
+                truth = world.truth()
+            trace.begin(k, truth)
+            if cfg.mode == "lockstep" and k < cfg.command_delay_cycles:
+                cmd = None  # pipelined: no command answers a cycle before 0
+            elif cfg.mode == "lockstep":
+                wait = cfg.lockstep_timeout_s if stats.connected else cfg.connect_timeout_s
                 if self._missed_in_row >= cfg.missed_before_fast:
                     wait = min(wait, cfg.lost_timeout_s)  # the controller is gone, not slow
-                cmd = self._poll(wait, k)
+                cmd = self._poll(wait, k - cfg.command_delay_cycles)
                 if cmd is None:
-                    self.stats.commands_timed_out += 1
+                    stats.commands_timed_out += 1
                     self._missed_in_row += 1
                 else:
                     self._missed_in_row = 0
@@ -214,28 +252,27 @@ class EmulatorNode:
                 next_tick += dt
                 cmd = self._poll(max(next_tick - time.monotonic(), 0.0), k)
                 if cmd is None:
-                    self.stats.deadline_misses += 1
+                    stats.deadline_misses += 1
+            servos = self.servos
             if cmd is not None:
-                self.stats.connected = True
-                self.stats.commands_accepted += 1
-                q = self._cmd_full.copy()
-                q[self._bus_idx] = np.asarray(cmd.q_counts, dtype=float) / self.counts_per_rad
-                self.servos.command(q, cmd.cycle)
-            targets = self.servos.tick(k * dt)
+                stats.connected = True
+                stats.commands_accepted += 1
+                servos.command(self._command_rad(cmd.q_counts), cmd.cycle)
+            targets = servos.tick(k * dt)
             world.set_joint_targets(targets)
-            self.trace.append(k, truth, targets, cmd is not None, self.servos.hold)
+            trace.end(cmd is not None, servos.hold)
             if self.on_cycle is not None:
                 self.on_cycle(k, truth, readings, targets, cmd)
             # Fall detection reads contacts: every contact_every cycles (10 ms) is enough.
-            if k % self.trace.contact_every == 0 and not self.stats.fell and truth.fell:
-                self.stats.fell = True
-                self.stats.fell_at_s = truth.t_s
+            if k % trace.contact_every == 0 and not stats.fell and truth.fell:
+                stats.fell = True
+                stats.fell_at_s = truth.t_s
                 if cfg.stop_on_fall:
-                    self.stats.cycles = k + 1
+                    stats.cycles = k + 1
                     break
             for _ in range(self._steps_per_cycle):
                 world.step()
-            self.stats.cycles = k + 1
+            stats.cycles = k + 1
             if progress is not None:
                 progress(k + 1, n_cycles)
         self.wall_time_s = time.perf_counter() - t0_wall

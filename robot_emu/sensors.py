@@ -304,24 +304,82 @@ class FootForceSensors:
         return np.asarray(counts, dtype=float) * self.config.n_per_count
 
 
-@dataclass(frozen=True)
 class SensorReadings:
     """One sample of every sensor: raw counts (ints, what goes on the bus) and SI values.
 
     encoder_counts (21,) bus order; gyro_counts (3,), accel_counts (3,) IMU frame;
     fsr_counts (8,) R foot (front-outer, front-inner, rear-outer, rear-inner) then L foot.
-    SI: joint_pos_rad (21,), gyro_radps (3,), accel_mps2 (3,) specific force, fsr_n (8,).
+    SI: joint_pos_rad (21,), gyro_radps (3,), accel_mps2 (3,) specific force, fsr_n (8,): each
+    converted by its model's ``to_si`` on first access (the device node only sends counts).
+    Read-only; FIELDS lists the public fields.
     """
 
-    t_s: float
-    encoder_counts: np.ndarray
-    gyro_counts: np.ndarray
-    accel_counts: np.ndarray
-    fsr_counts: np.ndarray
-    joint_pos_rad: np.ndarray
-    gyro_radps: np.ndarray
-    accel_mps2: np.ndarray
-    fsr_n: np.ndarray
+    FIELDS = (
+        "t_s",
+        "encoder_counts",
+        "gyro_counts",
+        "accel_counts",
+        "fsr_counts",
+        "joint_pos_rad",
+        "gyro_radps",
+        "accel_mps2",
+        "fsr_n",
+    )
+    __slots__ = (
+        "t_s",
+        "encoder_counts",
+        "gyro_counts",
+        "accel_counts",
+        "fsr_counts",
+        "_suite",
+        "_si",
+    )
+
+    def __init__(self, t_s, encoder_counts, gyro_counts, accel_counts, fsr_counts, suite) -> None:
+        setattr_ = object.__setattr__
+        setattr_(self, "t_s", t_s)
+        setattr_(self, "encoder_counts", encoder_counts)
+        setattr_(self, "gyro_counts", gyro_counts)
+        setattr_(self, "accel_counts", accel_counts)
+        setattr_(self, "fsr_counts", fsr_counts)
+        setattr_(self, "_suite", suite)
+        setattr_(self, "_si", {})
+
+    def __setattr__(self, name: str, value) -> None:
+        raise AttributeError(f"SensorReadings is read-only ({name})")
+
+    def __reduce__(self):
+        counts = (self.encoder_counts, self.gyro_counts, self.accel_counts, self.fsr_counts)
+        return (SensorReadings, (self.t_s, *counts, self._suite))
+
+    def _to_si(self, name: str, model: str, counts: np.ndarray) -> np.ndarray:
+        v = self._si.get(name)
+        if v is None:
+            v = self._si[name] = getattr(self._suite, model).to_si(counts)
+        return v
+
+    @property
+    def joint_pos_rad(self) -> np.ndarray:
+        return self._to_si("q", "encoders", self.encoder_counts)
+
+    @property
+    def gyro_radps(self) -> np.ndarray:
+        return self._to_si("gyro", "gyro", self.gyro_counts)
+
+    @property
+    def accel_mps2(self) -> np.ndarray:
+        return self._to_si("accel", "accel", self.accel_counts)
+
+    @property
+    def fsr_n(self) -> np.ndarray:
+        return self._to_si("fsr", "fsr", self.fsr_counts)
+
+    def __repr__(self) -> str:
+        return (
+            f"SensorReadings(t_s={self.t_s!r}, encoder_counts={self.encoder_counts!r}, "
+            f"gyro_counts={self.gyro_counts!r}, accel_counts={self.accel_counts!r}, "
+            f"fsr_counts={self.fsr_counts!r})"
+        )
 
 
 class SensorSuite:
@@ -344,18 +402,11 @@ class SensorSuite:
         fsr_true_n: np.ndarray,
         dt_s: float,
     ) -> SensorReadings:
-        enc = self.encoders.sample(q_bus_rad, dt_s)
-        gyr = self.gyro.sample(omega_imu_radps, dt_s)
-        acc = self.accel.sample(specific_force_imu_mps2, dt_s)
-        fsr = self.fsr.sample(fsr_true_n, dt_s)
         return SensorReadings(
             t_s,
-            enc,
-            gyr,
-            acc,
-            fsr,
-            self.encoders.to_si(enc),
-            self.gyro.to_si(gyr),
-            self.accel.to_si(acc),
-            self.fsr.to_si(fsr),
+            self.encoders.sample(q_bus_rad, dt_s),
+            self.gyro.sample(omega_imu_radps, dt_s),
+            self.accel.sample(specific_force_imu_mps2, dt_s),
+            self.fsr.sample(fsr_true_n, dt_s),
+            self,
         )

@@ -6,6 +6,7 @@ robot's bus.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -29,6 +30,7 @@ COLUMNS = (
     "servo_hold",
     "wall_s",
 )
+_NAN = float("nan")
 
 
 class EmulatorTrace:
@@ -38,45 +40,63 @@ class EmulatorTrace:
     sample, so they are sampled every ``contact_every`` cycles (NaN in between); everything else
     is sampled every cycle. ``wall_s`` is the monotonic wall time when the cycle's command was
     applied (its differences are the period jitter in real-time mode).
+
+    A row is written in two halves, so the truth half can be computed while the node waits
+    for its command: ``begin(cycle, truth)``, then ``end(command_ok, hold)``; ``append`` does
+    both at once.
     """
 
     def __init__(self, contact_every: int = 10) -> None:
         self._rows: list[tuple] = []
-        self._foot0: np.ndarray | None = None
+        self._foot0: list[list[float]] | None = None
         self.contact_every = max(1, int(contact_every))
-        self._centre = np.full(2, np.nan)
+        self._centre = (_NAN, _NAN)
+        self._head: tuple | None = None
 
-    def append(self, cycle: int, truth, targets_rad: np.ndarray, command_ok: bool, hold: bool):
-        feet = np.asarray(truth.foot_pos_ramp_m, dtype=float).reshape(-1, 3)
+    def begin(self, cycle: int, truth) -> None:
+        """Truth half of the row of ``cycle`` (reads the GroundTruth fields it needs)."""
+        feet = truth.foot_pos_ramp_m.tolist()  # (2, 3) platform frame
         if self._foot0 is None:
-            self._foot0 = feet.copy()
-        d = feet[:, :2] - self._foot0[:, :2]
-        slip = float(np.sqrt(np.max(np.sum(d * d, axis=1))))
-        margin = np.nan
+            self._foot0 = feet
+        slip2 = 0.0
+        for (x, y, _), (x0, y0, _) in zip(feet, self._foot0, strict=True):
+            dx, dy = x - x0, y - y0
+            slip2 = max(slip2, dx * dx + dy * dy)
+        margin = _NAN
+        fell = False
         if cycle % self.contact_every == 0:
-            corners = np.asarray(truth.sole_corners_xy_m, dtype=float)
             # Centre of the support: the mean of the sole corners in contact (world XY). With
             # both feet down it is the midpoint of the sole centres, the controller's target.
-            self._centre = corners.mean(axis=0) if len(corners) else np.full(2, np.nan)
+            corners = truth.sole_corners_xy_m
+            self._centre = tuple(corners.mean(axis=0).tolist()) if len(corners) else (_NAN, _NAN)
             margin = truth.stability_margin_m
-        centre = self._centre
-        self._rows.append(
-            (
-                cycle,
-                truth.t_s,
-                truth.ramp_roll_rad,
-                truth.ramp_pitch_rad,
-                *np.asarray(truth.com_world_m, dtype=float),
-                *np.asarray(truth.com_proj_xy_m, dtype=float),
-                *centre,
-                margin,
-                slip,
-                bool(truth.fell) if cycle % self.contact_every == 0 else False,
-                command_ok,
-                hold,
-                time.perf_counter(),
-            )
+            fell = bool(truth.fell)
+        com = truth.com_world_m.tolist()
+        self._head = (
+            cycle,
+            truth.t_s,
+            truth.ramp_roll_rad,
+            truth.ramp_pitch_rad,
+            *com,
+            com[0],
+            com[1],
+            *self._centre,
+            margin,
+            math.sqrt(slip2),
+            fell,
         )
+
+    def end(self, command_ok: bool, hold: bool) -> None:
+        """Command half: closes the row begun last, stamped with the wall time now."""
+        if self._head is None:
+            raise RuntimeError("EmulatorTrace.end: no row begun")
+        self._rows.append((*self._head, command_ok, hold, time.perf_counter()))
+        self._head = None
+
+    def append(self, cycle: int, truth, targets_rad: np.ndarray, command_ok: bool, hold: bool):
+        """One whole row (``targets_rad`` is not stored; kept for callers)."""
+        self.begin(cycle, truth)
+        self.end(command_ok, hold)
 
     def __len__(self) -> int:
         return len(self._rows)

@@ -49,6 +49,13 @@ _SOLE_CORNERS_FOOT = np.array(
 )
 
 
+#: A foot counts as in contact (support polygon, stability margin, CoM error reference) while a
+#: point of its sole is within this distance of the platform (m), loaded or not. Measured: the
+#: body rocking after a 0.1 s controller gap unloads a sole for 10-20 ms; with normal force as
+#: the only criterion the support polygon shrank to one foot and the CoM "left" it by 8 mm.
+FOOT_CONTACT_TOLERANCE_M = 0.001
+
+
 @dataclass(frozen=True)
 class SolverConfig:
     """Physics settings (see bench/bench_world.py for their cost and accuracy).
@@ -62,7 +69,7 @@ class SolverConfig:
     """
 
     num_solver_iterations: int = 20
-    merge_fixed_links: bool = True
+    merge_fixed_links: bool = False
     foot_friction: float = 1.0
     #: PyBullet friction anchors on soles and platform: static friction without creep. Without
     #: them the soles creep downhill under the small vibrations of a controlled stance (20 mm in
@@ -286,7 +293,10 @@ class GroundTruth:
 
     @_lazy
     def foot_contact(self) -> np.ndarray:
-        return np.array([sum(f) > 0.0 for _, f in self._contacts[0]], dtype=bool)
+        """Per foot (R, L): loaded, or a sole point within FOOT_CONTACT_TOLERANCE_M of the
+        platform (a foot unloaded for a few ms by the body's rocking still supports it)."""
+        loaded = [sum(f) > 0.0 for _, f in self._contacts[0]]
+        return np.array([a or b for a, b in zip(loaded, self._contacts[2], strict=True)])
 
     @_lazy
     def _corners(self) -> list[tuple[float, float]]:
@@ -696,6 +706,7 @@ class World:
             rid, new_pos.tolist(), _quat_from_matrix(new_R), physicsClientId=c
         )
         self._targets_all = np.array([hoap3.DEFAULT_POSTURE_RAD[j] for j in self._movable])
+        self._targets_list: list[float] | None = None  # _targets_all as a list, when current
         self._targets_dirty = True
         self._init_servo_gains()
         self._read_joints()
@@ -742,6 +753,8 @@ class World:
         ip = inertia[self._pd_pos]
         self._kp = np.minimum(sc.kp_nm_per_rad, 0.5 * ip / dt**2)
         self._kd = np.minimum(sc.kd_nms_per_rad, 0.5 * ip / dt)
+        self._kp_list, self._kd_list = self._kp.tolist(), self._kd.tolist()
+        self._pd_pos_list = self._pd_pos.tolist()
         if self._pd_idx:  # switch off PyBullet's default velocity motors on the PD joints
             pb.setJointMotorControlArray(
                 rid, self._pd_idx, pb.VELOCITY_CONTROL, forces=[0.0] * len(pdj), physicsClientId=c
@@ -749,20 +762,35 @@ class World:
 
     def _read_joints(self) -> None:
         js = pb.getJointStates(self.robot_id, self._movable_idx, physicsClientId=self._cid)
-        self._q_all = np.array([s[0] for s in js])
-        self._qd_all = np.array([s[1] for s in js])
+        self._q_list = [s[0] for s in js]
+        self._qd_list = [s[1] for s in js]
+        self._q_all = np.array(self._q_list)
+        self._qd_all = np.array(self._qd_list)
 
     def _apply_robot_targets(self) -> None:
         sc = self.config.servo
         if self._pd_idx:
-            p = self._pd_pos
-            tau = self._kp * (self._targets_all[p] - self._q_all[p]) - self._kd * self._qd_all[p]
-            np.minimum(np.maximum(tau, -self._pd_force), self._pd_force, out=tau)
+            # tau = kp (q_t - q) - kd qd, saturated; per joint in Python (15 joints: numpy's
+            # per-call overhead costs more than the arithmetic)
+            q, qd = self._q_list, self._qd_list
+            if self._targets_list is None:
+                self._targets_list = self._targets_all.tolist()
+            t = self._targets_list
+            tau = []
+            for j, kp, kd, f in zip(
+                self._pd_pos_list,
+                self._kp_list,
+                self._kd_list,
+                self._pd_force.tolist(),  # numpy: fault injection scales it in place
+                strict=True,
+            ):
+                x = kp * (t[j] - q[j]) - kd * qd[j]
+                tau.append(f if x > f else -f if x < -f else x)
             pb.setJointMotorControlArray(
                 self.robot_id,
                 self._pd_idx,
                 pb.TORQUE_CONTROL,
-                forces=tau.tolist(),
+                forces=tau,
                 physicsClientId=self._cid,
             )
         if not self._targets_dirty or not self._motor_idx:
@@ -826,6 +854,7 @@ class World:
         b = self._bus_pos_in_movable
         if (self._targets_all[b] != q).any():  # unchanged targets: no motor update needed
             self._targets_all[b] = q
+            self._targets_list = None
             self._targets_dirty = True
 
     def step(self) -> None:
@@ -893,13 +922,15 @@ class World:
             self._cache["feet"] = out
         return self._cache["feet"]
 
-    def _contacts(self) -> tuple[list[tuple[list, list]], bool]:
-        """Per foot (contact points in the foot frame, normal forces N) and whether a non-foot
-        link touches the platform."""
+    def _contacts(self) -> tuple[list[tuple[list, list]], bool, list[bool]]:
+        """Per foot (contact points in the foot frame, normal forces N), whether a non-foot
+        link touches the platform, and per foot whether a sole point is within
+        FOOT_CONTACT_TOLERANCE_M of it."""
         if "ct" not in self._cache:
             cps = pb.getContactPoints(self.robot_id, self.ramp_id, physicsClientId=self._cid)
             fr, fl = self._foot_link
             feet: list[tuple[list, list]] = [([], []), ([], [])]
+            near = [False, False]
             other = False
             frames = self._foot_frames() if cps else None
             for cp in cps:
@@ -908,6 +939,8 @@ class World:
                 if i < 0:
                     other = True
                     continue
+                if cp[8] <= FOOT_CONTACT_TOLERANCE_M:
+                    near[i] = True
                 (ox, oy, oz), R = frames[i]
                 dx, dy, dz = cp[5][0] - ox, cp[5][1] - oy, cp[5][2] - oz
                 feet[i][0].append(
@@ -918,7 +951,7 @@ class World:
                     )
                 )
                 feet[i][1].append(cp[9])
-            self._cache["ct"] = (feet, other)
+            self._cache["ct"] = (feet, other, near)
         return self._cache["ct"]
 
     def _joint_states(self) -> tuple[np.ndarray, np.ndarray]:

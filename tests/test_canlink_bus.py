@@ -10,6 +10,7 @@ import time
 import can
 import numpy as np
 import pytest
+from can.interfaces.udp_multicast.utils import pack_message
 
 from canlink import (
     DEFAULT_BUS_SPEC,
@@ -21,7 +22,7 @@ from canlink import (
     open_bus,
     open_bus_check,
 )
-from canlink.bus import parse_udp_multicast
+from canlink.bus import LocalUdpMulticastBus, parse_udp_multicast
 
 GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
 
@@ -149,11 +150,17 @@ def test_virtual_bus_round_trip(profile):
 
 
 def _controller_process(spec: str, n_cycles: int, ready, result) -> None:
-    """Child: a minimal controller answering each complete SensorPacket with -q."""
-    from canlink import CommandPacket, SensorPacket, load_contract, open_bus
+    """Child: a minimal controller answering each complete SensorPacket with -q, on a stock
+    python-can udp_multicast bus (not canlink's), so the two ends are different implementations.
+    """
+    import can
+
+    from canlink import CommandPacket, SensorPacket, load_contract
+    from canlink.bus import parse_udp_multicast
 
     c = load_contract("fd")
-    bus = open_bus(spec)
+    group, port = parse_udp_multicast(spec.split(":", 1)[1], spec)
+    bus = can.Bus(interface="udp_multicast", channel=group, port=port, hop_limit=1, fd=True)
     ctx, crx = c.controller_tx(), c.controller_rx()
     ready.set()
     answered = 0
@@ -188,6 +195,7 @@ def test_two_processes_over_udp_multicast():
         assert ready.wait(30.0), "controller process did not start"
         c = load_contract("fd")
         bus = open_bus(spec)
+        assert isinstance(bus, LocalUdpMulticastBus)
         tx, rx = c.robot_tx(), c.robot_rx()
         rng = np.random.default_rng(77)
         for k in range(n_cycles):
@@ -210,8 +218,9 @@ def test_two_processes_over_udp_multicast():
             np.testing.assert_array_equal(cmd.q_counts, -sp.q_counts)
         answered, child_stats = result.get(timeout=20.0)
         assert answered == n_cycles
-        # each side heard its own frames back from the multicast group and ignored them
-        assert rx.stats.own_echo_ignored == n_cycles * 5
+        # the stock bus heard its own frames back from the multicast group (and the controller
+        # ignored them); canlink's bus never hands its own frames up
+        assert rx.stats.own_echo_ignored == 0
         assert child_stats["own_echo_ignored"] == n_cycles
         assert child_stats["corrupted"] == 0 and child_stats["lost"] == 0
     finally:
@@ -231,6 +240,113 @@ def test_udp_multicast_fd_flag_is_honoured():
         bus.send(load_contract("classic").robot_tx().sync(0)[0])
     finally:
         bus.shutdown()
+
+
+def _stock_bus(port: int, fd: bool = True) -> can.BusABC:
+    return can.Bus(interface="udp_multicast", channel=GROUP, port=port, hop_limit=1, fd=fd)
+
+
+def _listener(port: int) -> socket.socket:
+    """A raw UDP socket in the group: sees the datagrams exactly as they are on the wire."""
+    s = socket.socket(socket.AF_INET6, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+    s.bind(("", port))
+    mreq = socket.inet_pton(socket.AF_INET6, GROUP) + (0).to_bytes(4, "little")
+    s.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_JOIN_GROUP, mreq)
+    s.settimeout(1.0)
+    return s
+
+
+def _frames():
+    c = load_contract("fd")
+    tx, ctx = c.robot_tx(), c.controller_tx()
+    sp = SensorPacket(3, np.arange(21) * 40 - 400, np.array([1, -2, 3]), np.array([0, 5, -77]),
+                      np.arange(8) * 100)  # fmt: skip
+    return tx.sync(3) + tx.sensors(sp) + ctx.command(CommandPacket(3, np.arange(21) - 10, 1))
+
+
+def _same(a: can.Message, b: can.Message) -> bool:
+    keys = ("arbitration_id", "is_extended_id", "is_fd", "bitrate_switch", "dlc", "data")
+    return all(getattr(a, k) == getattr(b, k) for k in keys)
+
+
+def test_local_udp_bus_and_a_stock_python_can_bus_exchange_frames():
+    pytest.importorskip("msgpack", reason="python-can udp_multicast needs msgpack")
+    port = _port(3)
+    ours = open_bus(f"udp_multicast:{GROUP}@{port}")
+    stock, raw = _stock_bus(port), _listener(port)
+    try:
+        assert isinstance(ours, LocalUdpMulticastBus) and ours.own_port != port
+        frames = _frames()
+        for f in frames:
+            ours.send(f)
+        for f in frames:
+            # on the wire: python-can's own msgpack datagram, byte for byte
+            data, addr = raw.recvfrom(4096)
+            assert data == pack_message(f) and addr[1] == ours.own_port
+            got = stock.recv(1.0)
+            assert got is not None and _same(got, f)
+        for f in frames:
+            stock.send(f)
+        for f in frames:  # the stock bus's frames arrive; our own never do
+            got = ours.recv(1.0)
+            assert got is not None and _same(got, f) and got.timestamp > 0
+            assert raw.recvfrom(4096)[0] == pack_message(f)
+        assert ours.recv(0.05) is None
+    finally:
+        ours.shutdown(), stock.shutdown(), raw.close()
+
+
+def test_local_udp_bus_own_frames_timeout_filters_and_fd():
+    pytest.importorskip("msgpack", reason="python-can udp_multicast needs msgpack")
+    port = _port(4)
+    a = open_bus(f"udp_multicast:{GROUP}@{port}")
+    echo = open_bus(f"udp_multicast:{GROUP}@{port}", receive_own_messages=True)
+    classic = open_bus(f"udp_multicast:{GROUP}@{port}", fd=False)
+    try:
+        fd_frame = _frames()[0]
+        classic_frame = load_contract("classic").robot_tx().sync(4)[0]
+        assert a.kernel_filter  # Linux: the kernel drops a's own frames before any recv
+        a.send(fd_frame)
+        a.send(classic_frame)
+        t0 = time.monotonic()
+        assert a.recv(0.1) is None  # nothing but its own frames: waits the whole timeout
+        assert 0.09 <= time.monotonic() - t0 < 1.0
+        assert _same(echo.recv(1.0), fd_frame) and _same(echo.recv(1.0), classic_frame)
+        # a classic bus never sees an FD frame (as the stock bus)
+        assert _same(classic.recv(1.0), classic_frame) and classic.recv(0.05) is None
+        echo.send(fd_frame)
+        assert _same(echo.recv(1.0), fd_frame)  # receive_own_messages=True keeps its own
+        assert _same(a.recv(1.0), fd_frame)
+        # python-can filters still apply
+        sensor_frame = _frames()[1]
+        a.set_filters([{"can_id": sensor_frame.arbitration_id, "can_mask": 0x7FF}])
+        echo.send(fd_frame)
+        echo.send(sensor_frame)
+        assert _same(a.recv(1.0), sensor_frame) and a.recv(0.05) is None
+    finally:
+        a.shutdown(), echo.shutdown(), classic.shutdown()
+
+
+def test_local_udp_bus_drops_own_frames_without_the_kernel_filter(monkeypatch):
+    pytest.importorskip("msgpack", reason="python-can udp_multicast needs msgpack")
+    import canlink.bus
+
+    monkeypatch.setattr(canlink.bus, "_drop_source_port", lambda sock, port: False)
+    port = _port(5)
+    a = open_bus(f"udp_multicast:{GROUP}@{port}")
+    stock = _stock_bus(port)
+    try:
+        assert not a.kernel_filter
+        frames = _frames()
+        for f in frames:
+            a.send(f)
+        stock.send(frames[-1])
+        got = a.recv(1.0)  # its own frames were queued first: recv skips them
+        assert got is not None and _same(got, frames[-1]) and a.recv(0.05) is None
+    finally:
+        a.shutdown(), stock.shutdown()
 
 
 def test_config_spec_uses_python_can_configuration(monkeypatch):

@@ -74,6 +74,9 @@ def test_none_falls_on_a_slope_that_sesc_kf_survives():
         (["--ramp", "sine:amp=45"], "amp"),
         (["--bus", "udp_multicast:" + ".".join(("239", "0", "0", "1"))], "ff11"),  # refused
         (["--config", "/nonexistent/run.toml"], "--config"),
+        (["--wire-timing", "--realtime"], "lockstep only"),
+        (["--wire-data-bitrate", "10"], "--wire-data-bitrate"),
+        (["--wire-latency-us", "-5"], "--wire-latency-us"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, needle):

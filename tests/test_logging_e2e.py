@@ -29,7 +29,8 @@ def _hil(*args, timeout=300):
 def run_log(tmp_path_factory):
     d = tmp_path_factory.mktemp("e2e")
     log = d / "run.mcap"
-    out = _hil("run", "--duration", "1.2", "--json", "--log", str(log),
+    # 2.4 s: past the 2 s warm-up of the slope error, so every metric is compared
+    out = _hil("run", "--duration", "2.4", "--json", "--log", str(log),
                "--bus", f"{GROUP}@{PORT0}")  # fmt: skip
     assert out.returncode in (0, 1), out.stderr
     return log, json.loads(out.stdout)
@@ -39,13 +40,17 @@ def test_run_log_reproduces_the_run_summary(run_log):
     log, summary = run_log
     assert summary["log"] == str(log) and log.exists()
     got = analyse(open_log(log)).summary
+    assert summary["slope_error_rms_deg"] is not None  # the run is past the warm-up
     for key in ("fell", "sim_time_s", "deadline_misses", "frames_lost", "frames_rejected",
                 "bus_load_pct"):  # fmt: skip
         assert got[key] == summary[key], key
     for key, tol in (("com_error_rms_mm", 2e-3), ("com_error_max_mm", 2e-3),
                      ("stability_margin_min_mm", 2e-3), ("foot_slip_max_mm", 2e-3),
                      ("cycle_time_p50_us", 0.06), ("cycle_time_p99_us", 0.1),
-                     ("fell_at_s", 1e-9)):  # fmt: skip
+                     ("fell_at_s", 1e-9),
+                     # truth and estimate are logged to 1 urad (6e-5 deg); the run rounds to
+                     # 1e-4 deg
+                     ("slope_error_rms_deg", 2e-4), ("slope_error_max_deg", 2e-4)):  # fmt: skip
         if summary[key] is None:
             assert got[key] is None, key
         else:
@@ -60,7 +65,7 @@ def test_log_has_every_channel_and_the_run_config(run_log):
             "/tf", "/scene"}  # fmt: skip
     assert need <= topics
     cfg = json.loads(r.attachments["config.json"])
-    assert cfg["duration_s"] == 1.2 and cfg["controller"] == summary["controller"]
+    assert cfg["duration_s"] == 2.4 and cfg["controller"] == summary["controller"]
     assert r.metadata["scenario"]["seed"] == "0"
     assert r.metadata["build"]["git_revision"]
     dirs = {f["dir"] for _, _, m in r.decoded(["/can/frames"]) for f in m["frames"]}

@@ -349,13 +349,28 @@ def test_export_vector_logs_read_back_with_python_can(tmp_path, synth, fmt, ext)
 def test_export_csv_tables(tmp_path, synth):
     import csv
 
-    src, _ = synth
+    src, fed = synth
     out = tmp_path / "csv"
     assert hil_main(["export", str(src), "--format", "csv", "--out", str(out)]) == 0
     names = {p.name for p in out.iterdir()}
     assert {"truth.csv", "controller.csv", "frames.csv", "signals_JOINT_FB.csv"} <= names
     rows = list(csv.DictReader(open(out / "truth.csv")))
     assert len(rows) == 400 and float(rows[10]["com_world_m_2"]) == pytest.approx(0.3)
+    # the controller's wall time is its messages' publish_time
+    ctrl = list(csv.DictReader(open(out / "controller.csv")))
+    assert [int(r["t_wall_ns"]) for r in ctrl] == [c[2] - c[2] % 1000 for c in fed["ctrl"]]
+    # signals at full rate, decoded from the raw frames: cantools' decoding of the fed frames
+    fb = list(csv.DictReader(open(out / "signals_JOINT_FB.csv")))
+    assert [float(r["cycle"]) for r in fb] == list(range(400))  # JOINT_FB's own cycle signal
+    c = canlink.load_contract(profile="fd")
+    msg = c.db.get_message_by_name("JOINT_FB")
+    rtx = c.robot_tx()
+    for k in (0, 7, 399):
+        frame = next(m for m in rtx.sensors(fed["sensors"][k]) if m.arbitration_id == msg.frame_id)
+        ref = msg.decode(bytes(frame.data), decode_choices=False, scaling=True)
+        for name in ("q_R_KN", "q_L_AFE"):
+            scale = msg.get_signal_by_name(name).scale
+            assert float(fb[k][name]) == pytest.approx(ref[name], abs=scale / 2)
 
 
 def test_export_bad_inputs(tmp_path, synth, capsys):

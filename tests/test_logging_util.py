@@ -109,6 +109,9 @@ def validate(instance, schema: dict, path: str = "$") -> None:
             validate(v, schema["items"], f"{path}[{i}]")
 
 
+_VALIDATORS: dict[int, tuple] = {}
+
+
 def check(instance, schema: dict) -> None:
     try:
         import jsonschema
@@ -116,8 +119,13 @@ def check(instance, schema: dict) -> None:
         jsonschema = None
     if jsonschema is None:
         validate(instance, schema)
-    else:
-        jsonschema.validate(instance, schema)
+        return
+    v = _VALIDATORS.get(id(schema))
+    if v is None:  # jsonschema.validate() checks the schema itself on every call: once here
+        cls = jsonschema.validators.validator_for(schema)
+        cls.check_schema(schema)
+        v = _VALIDATORS[id(schema)] = (cls(schema), schema)
+    v[0].validate(instance)
 
 
 def test_validator_rejects_what_it_should():

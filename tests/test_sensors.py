@@ -1,6 +1,7 @@
 """Sensor models against their configuration, alone and inside the world."""
 
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -170,6 +171,30 @@ def test_suite_seeding():
         assert np.array_equal(x.gyro_counts, y.gyro_counts)
         assert np.array_equal(x.fsr_counts, y.fsr_counts)
     assert any(not np.array_equal(x.gyro_counts, y.gyro_counts) for x, y in zip(a, c, strict=True))
+
+
+def test_readings_si_values_are_the_models_conversions_and_read_only():
+    s = SensorSuite(SensorConfig(), np.random.SeedSequence(3))
+    q = np.linspace(-1.0, 1.0, 21)
+    r = s.sample(0.25, q, np.array([0.1, -0.2, 0.3]), np.array([0.5, 0, G_MPS2]),
+                 np.arange(8) * 3.0, DT)  # fmt: skip
+    assert r.t_s == 0.25
+    for si, counts, scale in (
+        (r.joint_pos_rad, r.encoder_counts, 1.0 / s.config.encoder.counts_per_rad),
+        (r.gyro_radps, r.gyro_counts, s.config.gyro.radps_per_count),
+        (r.accel_mps2, r.accel_counts, s.config.accel.mps2_per_count),
+        (r.fsr_n, r.fsr_counts, s.config.fsr.n_per_count),
+    ):
+        assert counts.dtype == np.int64
+        np.testing.assert_allclose(si, counts * scale, rtol=1e-15, atol=0)
+    assert r.joint_pos_rad is r.joint_pos_rad  # converted once
+    np.testing.assert_allclose(r.joint_pos_rad, q, rtol=0, atol=0.5 / (209 * 180 / math.pi))
+    with pytest.raises(AttributeError, match="read-only"):
+        r.gyro_counts = np.zeros(3, dtype=np.int64)
+    assert "gyro_counts" in repr(r)
+    r2 = pickle.loads(pickle.dumps(r))
+    for name in r.FIELDS:
+        np.testing.assert_array_equal(getattr(r2, name), getattr(r, name))
 
 
 # ----------------------------------------------------------------------------- in the world

@@ -1,7 +1,7 @@
 """`hil soak` end to end: processes over udp_multicast, default fault plan, JUnit output.
 
-The suite runs 20 s simulated (not 60 s): the loop runs at 0.3-0.45x real time on this loaded
-2-core machine (45-75 s wall with the 10 ms soak lockstep timeout).
+The suite runs the issue's ~60 s simulated soak with the default plan and the wire-timing model:
+about 2.5 min wall on this 2-core machine (the loop runs at ~0.45x real time).
 """
 
 from __future__ import annotations
@@ -47,12 +47,18 @@ def test_bad_input_exits_2_with_one_line():
 @pytest.mark.slow
 def test_short_soak_with_the_default_plan_reconciles_every_frame(tmp_path):
     junit = tmp_path / "soak.xml"
-    rc, rep, err = _soak("--duration", "20", "--bus", _bus(1), "--junit", str(junit))
+    rc, rep, err = _soak(
+        "--duration", "60", "--bus", _bus(1), "--junit", str(junit), "--wire-timing"
+    )  # fmt: skip
     assert rep is not None, err
     inj = rep["counters"]
     # faults were really injected, and the receivers saw them
     assert inj["robot"]["babble"] > 0 and inj["controller"]["silenced"] > 0
     assert rep["reconciliation"]["ok"], rep["reconciliation"]
+    # the wire model at the DBC's bitrates: late controller frames only under the faults
+    # (babble floods, duplicates), few, and explained by the reconciliation above
+    w = rep["wire"]
+    assert w["peer_frames"] > 0 and w["peer_frames_late"] < 0.01 * w["peer_frames"], w
     assert inj["robot"]["rx_corrupted"] >= inj["controller"]["corrupted"]
     suite = ET.parse(junit).getroot().find("testsuite")
     names = [tc.get("name") for tc in suite.findall("testcase")]
@@ -60,14 +66,14 @@ def test_short_soak_with_the_default_plan_reconciles_every_frame(tmp_path):
     assert int(suite.get("failures")) == sum(not v["passed"] for v in rep["criteria"].values())
     assert rc == (0 if rep["passed"] else 1)
     assert rep["criteria"]["no_crash_no_hang"]["passed"]
-    # Every episode but the controller kill degrades safely and recovers. The kill is not
-    # asserted: a controller restarted on the tilted ramp (13 s) jumps the CoM error to
-    # 40-50 mm and made the robot fall in 2 of 5 runs here (docs/soak.md, a controller gap).
-    bad = [e for e in rep["episodes"] if e["fault"] != "kill" and not e["ok"]]
+    # Every episode degrades safely and recovers, the controller kill included: the restarted
+    # controller reads the slope from the posture it finds (controller/core.py, join).
+    bad = [e for e in rep["episodes"] if not e["ok"]]
     assert not bad, bad
+    assert rep["criteria"]["com_error"]["passed"], rep["criteria"]["com_error"]
     # silences: the robot resumes on the next SYNC/command (hold only for the silence itself)
     sil = [e for e in rep["episodes"] if e["fault"] == "silence"]
-    assert len(sil) == 2 and all(e["ok"] and e["servo_hold_s"] < 0.05 for e in sil), sil
+    assert len(sil) >= 2 and all(e["ok"] and e["servo_hold_s"] < 0.05 for e in sil), sil
     # the kill lasts its planned 0.1 s of simulated time, whatever the restart's wall time:
     # servo hold from 20 ms after the kill until the new controller's first command
     (kill,) = [e for e in rep["episodes"] if e["fault"] == "kill"]
@@ -76,8 +82,9 @@ def test_short_soak_with_the_default_plan_reconciles_every_frame(tmp_path):
 
 @pytest.mark.slow
 def test_no_faults_means_nothing_lost_or_rejected():
-    rc, rep, err = _soak("--duration", "4", "--faults", "none", "--bus", _bus(2))
+    rc, rep, err = _soak("--duration", "4", "--faults", "none", "--bus", _bus(2), "--wire-timing")
     assert rep is not None, err
+    assert rep["wire"]["peer_frames"] > 0 and rep["wire"]["peer_frames_late"] == 0, rep["wire"]
     for node in ("robot", "controller"):
         c = rep["counters"][node]
         assert c["rx_lost"] == c["rx_corrupted"] == c["rx_repeated"] == c["rx_reordered"] == 0

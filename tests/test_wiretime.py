@@ -150,3 +150,80 @@ def test_bad_frame_length_is_refused():
     wire = WireModel(1e6, fd=False, clock=FakeClock())
     with pytest.raises(WireTimeError, match="0x123"):
         wire.frame_s(can.Message(arbitration_id=0x123, data=bytes(12), is_fd=True))
+
+
+# --- LockstepWireBus: the robot-side wire model of lockstep runs (simulated time) ---------
+
+
+def _lockstep_cycles(data_bitrate, cycles=50, peer_latency_s=2e-4, status=False):
+    """Robot (behind LockstepWireBus) and an instant controller on a virtual bus."""
+    import numpy as np
+
+    import canlink
+    from canlink.wiretime import LockstepWireBus
+
+    con = canlink.load_contract("fd")
+    chan = f"lockstep-wire-{data_bitrate}-{peer_latency_s}-{status}"
+    robot = can.Bus(interface="virtual", channel=chan)
+    peer = can.Bus(interface="virtual", channel=chan)
+    wb = LockstepWireBus(robot, con, data_bitrate=data_bitrate, peer_latency_s=peer_latency_s)
+    rtx, crx, ctx = con.robot_tx(), con.controller_rx(), con.controller_tx()
+    q = np.zeros(len(con.bus_joints), dtype=np.int64)
+    z3, z8 = np.zeros(3, dtype=np.int64), np.zeros(8, dtype=np.int64)
+    sent, got = [], 0
+    for k in range(cycles):
+        msgs = rtx.sync(k) + rtx.sensors(canlink.SensorPacket(k, q, z3, z3, z8))
+        for m in msgs:
+            wb.send(m)
+        sent.append(msgs)
+        cmd = []
+        while (m := peer.recv(0)) is not None:
+            if isinstance(crx.feed(m), canlink.SensorPacket):
+                cmd = ctx.command(canlink.CommandPacket(k, q, 0))
+                cmd += ctx.heartbeat(canlink.HeartbeatPacket(k, 0, 0, 100))
+                for c in cmd:
+                    peer.send(c)
+        for _ in cmd:
+            got += wb.recv(0.01) is not None
+    rep = wb.report()
+    wb.shutdown()
+    peer.shutdown()
+    return rep, sent[0], cmd, got
+
+
+def test_lockstep_wire_latency_is_the_hand_computed_schedule():
+    """Nominal fd bus: the controller's last frame ends after the cycle's robot frames, the
+    controller's compute time and its own frames, each at its busload bit count."""
+    from canlink.busload import fd_frame_bits
+
+    rep, robot_msgs, cmd_msgs, got = _lockstep_cycles(5e6)
+
+    def t(m):
+        nom, dat = fd_frame_bits(len(m.data))
+        return nom / 1e6 + dat / 5e6
+
+    expect = sum(t(m) for m in robot_msgs) + 2e-4 + sum(t(m) for m in cmd_msgs)
+    assert rep["peer_latency_max_s"] == pytest.approx(expect, rel=1e-9)
+    assert expect < 1e-3 and rep["peer_frames_late"] == 0
+    assert got == rep["peer_frames"] == 50 * len(cmd_msgs)
+
+
+def test_lockstep_wire_overload_drops_late_commands_and_backlog_grows():
+    rep, _, cmd_msgs, got = _lockstep_cycles(1.5e6)
+    assert rep["load_pct"] > 100
+    assert rep["peer_frames_late"] == rep["peer_frames"] and got == 0
+    nominal, *_ = _lockstep_cycles(5e6)
+    assert rep["peer_latency_max_s"] > 10 * nominal["peer_latency_max_s"]  # carried over
+
+
+def test_lockstep_wire_refuses_bad_settings():
+    import canlink
+    from canlink.wiretime import LockstepWireBus, WireTimeError
+
+    con = canlink.load_contract("fd")
+    bus = can.Bus(interface="virtual", channel="lockstep-wire-bad")
+    with pytest.raises(WireTimeError, match="peer_latency_s"):
+        LockstepWireBus(bus, con, peer_latency_s=-1.0)
+    with pytest.raises(WireTimeError, match="data_bitrate"):
+        LockstepWireBus(bus, con, data_bitrate=10.0)
+    bus.shutdown()

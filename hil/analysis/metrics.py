@@ -10,32 +10,32 @@ from __future__ import annotations
 import functools
 import json
 import math
-import re
 import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from hil.analysis.reader import LogReader
+from hil.analysis.reader import Block, LogReader
+from hil.analysis.scan import FieldSpec, dlc_busy, first_number
 from hil.metrics import SLOPE_WARMUP_S
 
 TOPICS = ("/truth", "/controller", "/emulator", "/can/frames", "/can/signals", "/events")
-_DLC = re.compile(rb'"dlc":(\d+)')
-_HB_US = re.compile(rb'"compute_time_us":(\d+)')
-_CYCLE = re.compile(rb'^\{"cycle":(-?\d+)')
-#: Decode one /can/signals message in this many for the joint plots (the rest are skipped).
-SIGNALS_EVERY = 20
+#: Decode one /can/signals message in this many for the joint plots (the rest are skipped;
+#: 5 Hz at the recorder's 50 Hz).
+SIGNALS_EVERY = 10
 #: Bus-load window (s of log time).
 LOAD_WINDOW_S = 0.1
 
 
 class Series:
-    """Decimated time series: keeps <= cap rows, doubling its stride when full."""
+    """Decimated time series: keeps < cap rows, doubling its stride when full (a numpy
+    buffer; rows n, n + stride, ... of everything added are kept)."""
 
     def __init__(self, cols: int, cap: int = 5000) -> None:
         self.cap, self.stride, self.n = cap, 1, 0
-        self.rows: list[tuple] = []
         self.cols = cols
+        self._buf = np.empty((min(cap, 1024), cols))
+        self._k = 0
 
     def wants(self) -> bool:
         """Would the next add() keep its row? (lets callers skip computing dropped rows)"""
@@ -47,28 +47,46 @@ class Series:
 
     def add(self, *row) -> None:
         if self.n % self.stride == 0:
-            self.rows.append(row)
-            if len(self.rows) >= self.cap:
-                self.rows = self.rows[::2]
-                self.stride *= 2
+            if self._k + 1 < min(self.cap, len(self._buf)):
+                self._buf[self._k] = row
+                self._k += 1
+            else:
+                self._put(np.asarray(row, dtype=float)[None, :])
         self.n += 1
 
-    def extend(self, block: np.ndarray) -> None:
-        """Add the rows of a (n, cols) block, keeping every stride-th row overall."""
-        n = len(block)
+    def columns(self, *cols) -> None:
+        """Add rows given as columns (only the kept rows are stacked)."""
+        n = len(cols[0])
         if not n:
             return
-        sel = (self.n + np.arange(n)) % self.stride == 0
-        self.rows.extend(map(tuple, block[sel].tolist()))
+        first = (-self.n) % self.stride
+        if first < n:
+            self._put(np.column_stack([np.asarray(c, dtype=float)[first :: self.stride]
+                                       for c in cols]))  # fmt: skip
         self.n += n
-        while len(self.rows) >= self.cap:
-            self.rows = self.rows[::2]
-            self.stride *= 2
+
+    def _put(self, rows: np.ndarray) -> None:
+        # rows were picked at the current stride; when the buffer fills, every other kept
+        # row goes and the stride doubles (the next rows are picked at the new stride)
+        while len(rows):
+            room = self.cap - self._k
+            if len(self._buf) < self.cap and self._k + len(rows) > len(self._buf):
+                grow = np.empty((min(self.cap, 2 * (self._k + len(rows))), self.cols))
+                grow[: self._k] = self._buf[: self._k]
+                self._buf = grow
+            take = rows[:room]
+            self._buf[self._k : self._k + len(take)] = take
+            self._k += len(take)
+            rows = rows[room:]
+            if self._k >= self.cap:
+                kept = self._buf[: self._k : 2].copy()
+                self._k = len(kept)
+                self._buf[: self._k] = kept
+                self.stride *= 2
+                rows = rows[self.cap % 2 :: 2]  # the rest of the block at the new stride
 
     def array(self) -> np.ndarray:
-        if not self.rows:
-            return np.zeros((0, self.cols))
-        return np.array(self.rows, dtype=float)
+        return self._buf[: self._k].copy()
 
 
 class ComputeHistogram:
@@ -155,7 +173,7 @@ class Analysis:
     #: compute times from CTRL_HEARTBEAT (a log without /controller, e.g. `hil record`)
     heartbeat: ComputeHistogram = field(default_factory=ComputeHistogram)
     misses: Series = field(default_factory=lambda: Series(4))  # t, misses, timeouts, late
-    load: Series = field(default_factory=lambda: Series(2, cap=2000))  # t, measured load %
+    load: Series = field(default_factory=lambda: Series(2, cap=1000))  # t, measured load %
     loss: Series = field(default_factory=lambda: Series(5))  # t, robot lost, rej, ctrl lost, rej
     events: list = field(default_factory=list)
     n_events: int = 0
@@ -176,58 +194,46 @@ def _contract(reader: LogReader):
     return canlink.load_contract(profile=profile, path=f.name)
 
 
-#: Messages parsed together (regex over the joined batch, then numpy on the columns).
+#: Rows of /truth and /controller processed together (numpy on the columns of many chunks).
 BATCH = 4096
-# The recorder writes keys in a fixed order, so one regex pass reads a whole batch; a message
-# of any other layout falls back to json.loads (see _columns).
-_TRUTH = re.compile(
-    rb'\{"cycle":(-?\d+),"t_s":([^,]+),"ramp_roll_rad":([^,]+),"ramp_pitch_rad":([^,]+),'
-    rb'"ramp_roll_rate_radps":[^,]+,"ramp_pitch_rate_radps":[^,]+,'
-    rb'"com_world_m":\[([^,]+),([^,]+),[^\]]+\],"foot_slip_m":([^,}]+)'
-    rb'(?:,"support_centre_xy_m":\[([^,]+),([^\]]+)\],"stability_margin_m":([^,]+),'
-    rb'"foot_contact":\[[^\]]*\],"fell":(true|false))?'
-)
-_TRUTH_KEYS = 11
-_CTRL = re.compile(
-    rb'\{"cycle":(-?\d+),"t_wall_ns":\d+,"compute_us":([^,]+),"state":\d+,"flags":\d+,'
-    rb'"roll_est_rad":([^,]+),"pitch_est_rad":([^,]+),"target_xy_m":\[[^\]]*\],'
-    rb'"com_xy_m":\[[^\]]*\],"error_xy_m":\[[^\]]*\],"frames_rejected":(\d+),"frames_lost":(\d+)\}'
-)
+#: Cycles a /truth row waits for the /controller row of the same cycle (and the reverse) to
+#: pair them for the slope error; the recorder writes both nodes within its queue's reach
+#: (hil/recording/recorder.py). Bounds memory when one of them is not logged (hil emulate).
+PENDING_MAX = 200_000
+
+# Fields read from each channel, in the recorder's key order (hil/recording/encode.py; any
+# other order is read too, a little slower). name[i] is element i of an array.
+_TRUTH = FieldSpec(
+    [("cycle", -1), ("t_s", -1), ("ramp_roll_rad", -1), ("ramp_pitch_rad", -1),
+     ("com_world_m", 0), ("com_world_m", 1), ("foot_slip_m", -1), ("support_centre_xy_m", 0),
+     ("support_centre_xy_m", 1), ("stability_margin_m", -1), ("fell", -1)]
+)  # fmt: skip
+_CTRL = FieldSpec(
+    [("cycle", -1), ("compute_us", -1), ("roll_est_rad", -1), ("pitch_est_rad", -1),
+     ("frames_rejected", -1), ("frames_lost", -1)]
+)  # fmt: skip
+_EMU = FieldSpec(
+    [("t_s", -1), ("t_wall_ns", -1), ("deadline_misses", -1), ("commands_timed_out", -1),
+     ("commands_late", -1), ("frames_rejected", -1), ("frames_lost", -1)]
+)  # fmt: skip
+_FRAMES = FieldSpec([("cycle", -1)])
+_HEARTBEAT = np.frombuffer(b'"compute_time_us":', dtype=np.uint8).copy()  # in CTRL_HEARTBEAT
 
 
-def _truth_row(m: dict) -> tuple:
-    c = m.get("support_centre_xy_m")
-    have = c is not None or "stability_margin_m" in m
-    c = c or [None, None]
-    return (m["cycle"], m["t_s"], m["ramp_roll_rad"], m["ramp_pitch_rad"], m["com_world_m"][0],
-            m["com_world_m"][1], m["foot_slip_m"], c[0] if have else "", c[1] if have else "",
-            m.get("stability_margin_m", "") if have else "",
-            ("true" if m.get("fell") else "false") if "fell" in m else "")  # fmt: skip
-
-
-def _ctrl_row(m: dict) -> tuple:
-    return (m["cycle"], m["compute_us"], m["roll_est_rad"], m["pitch_est_rad"],
-            m["frames_rejected"], m["frames_lost"])  # fmt: skip
-
-
-def _columns(batch: list[bytes], rx, keys: int, row) -> list[tuple[bytes, ...]]:
-    """Columns (tuples of byte strings) of a batch; b"" for absent optional fields and b"nan"
-    for null."""
-    text = b"\n".join(batch).replace(b"null", b"nan")
-    rows = rx.findall(text)
-    if len(rows) != len(batch):  # not the recorder's layout: decode each message
-        rows = [tuple(b"" if v == "" else str(v).encode() for v in row(json.loads(bytes(m))))
-                for m in batch]  # fmt: skip
-        rows = [tuple(b"nan" if v == b"None" else v for v in r) for r in rows]
-    return list(zip(*rows, strict=True))
-
-
-def _num(col) -> np.ndarray:
-    """Floats of a column of byte strings (b"" -> nan)."""
-    try:
-        return np.array(list(map(float, col)))
-    except ValueError:
-        return np.array([float(v) if v else math.nan for v in col])
+def _read(spec: FieldSpec, block: Block, start: np.ndarray, end: np.ndarray):
+    """spec's fields of the messages block.raw[start:end]; messages the kernel flags (a number
+    outside its exact fast path, a value that is not a number) are re-read with json."""
+    f = spec.read(block.buf, start, end)
+    bad = np.nonzero(f.flags)[0]
+    if bad.size:
+        objs = []
+        for r in bad.tolist():
+            try:
+                objs.append(json.loads(block.data(int(start[r]), int(end[r]))))
+            except ValueError:
+                objs.append(None)
+        f.fix(bad, objs)
+    return f
 
 
 class _Pass:
@@ -257,13 +263,14 @@ class _Pass:
         self.emu_last: dict = {}
         self.ctrl_last = (0, 0)
         self.wall = [None, None]
-        self.frames: list[bytes] = []
-        self.frames_t0 = 0.0
+        self.window = 100
+        self.win_n, self.win_t0, self.win_busy, self.win_want = 0, 0.0, 0.0, False
         self.last_frame_cycle = -1
         self.signals_seen = 0
         self.lut = np.zeros(65)
         self.joint_names: list[str] = []
-        self.batches = {"/truth": [], "/controller": []}
+        self.pending: dict[str, list] = {"/truth": [], "/controller": []}
+        self.n_pending = {"/truth": 0, "/controller": 0}
         self.heartbeat = None
 
     def start(self, t_ns: int) -> None:
@@ -272,6 +279,7 @@ class _Pass:
         self.t0 = t_ns
         c = self.contract = _contract(self.reader)
         self.dt = c.cycle_s
+        self.window = max(1, int(round(LOAD_WINDOW_S / self.dt)))
         if c.is_fd:
             for n in (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64):
                 a, b = fd_frame_bits(n)
@@ -281,15 +289,37 @@ class _Pass:
                 self.lut[n] = classic_frame_bits(n) / c.nominal_bitrate
         self.joint_names = list(c.bus_joints)
 
+    # -- batching of the 1 kHz channels -------------------------------------------------
+    def queue(self, topic: str, cols, block: Block | None = None, idx=None) -> None:
+        self.pending[topic].append((cols, block, idx))
+        self.n_pending[topic] += len(cols)
+        if self.n_pending[topic] >= BATCH:
+            self.flush(topic)
+
+    def flush(self, topic: str) -> None:
+        parts = self.pending[topic]
+        if not parts:
+            return
+        self.pending[topic], self.n_pending[topic] = [], 0
+        a = np.concatenate([p[0] for p in parts]) if len(parts) > 1 else parts[0][0]
+        if topic == "/truth":
+            self.truth(a, parts)
+        else:
+            self.controller(a)
+
     # -- /truth -------------------------------------------------------------------------
-    def truth(self, batch: list[bytes]) -> None:
-        a = _columns(batch, _TRUTH, _TRUTH_KEYS, _truth_row)
-        n = len(batch)
-        cyc = np.array(list(map(int, a[0])), dtype=np.int64)
-        t, r, p, cx, cy, slip = (_num(a[i]) for i in range(1, 7))
-        have = np.array([v != b"" for v in a[7]], dtype=bool)
-        sx_v, sy_v, mg = _num(a[7]), _num(a[8]), _num(a[9])
-        fell = np.array([v == b"true" for v in a[10]], dtype=bool)
+    def truth_chunk(self, block: Block, start, end) -> None:
+        f = _read(_TRUTH, block, start, end)
+        have = (f.has("stability_margin_m") | f.has("support_centre_xy_m[0]")).astype(float)
+        cols = np.column_stack([f.icol("cycle"), f.f[:, 1:10], f.col("fell"), have])
+        self.queue("/truth", cols, block, (start, end))
+
+    def truth(self, a: np.ndarray, parts) -> None:
+        n = len(a)
+        cyc = a[:, 0].astype(np.int64)
+        t, r, p, cx, cy, slip, sx_v, sy_v, mg = (a[:, i] for i in range(1, 10))
+        fell = a[:, 10] == 1.0
+        have = a[:, 11] == 1.0
         # the support centre is sampled on contact cycles and held in between
         idx = np.maximum.accumulate(np.where(have, np.arange(n), -1))
         sx = np.where(idx >= 0, sx_v[np.maximum(idx, 0)], self.centre[0])
@@ -297,14 +327,14 @@ class _Pass:
         self.centre = (sx[-1], sy[-1])
         err = np.hypot(cx - sx, cy - sy)
         an = self.an
-        an.com.extend(np.column_stack([t, err, np.where(have, mg, np.nan), cx, cy, slip]))
-        an.xy.extend(np.column_stack([cx, cy, sx, sy]))
-        an.slope_truth.extend(np.column_stack([t, r, p]))
-        self._polygons(batch, t, have)
+        an.com.columns(t, err, np.where(have, mg, np.nan), cx, cy, slip)
+        an.xy.columns(cx, cy, sx, sy)
+        an.slope_truth.columns(t, r, p)
+        self._polygons(parts, t, have)
         # hil/metrics.py: the metrics count the cycles before the first fall
         up = np.ones(n, dtype=bool)
         if self.fell:
-            up[:] = self.n_truth == 0 and False
+            up[:] = False
         elif fell.any():
             i = int(np.argmax(fell))
             self.fell, self.fell_at = True, float(t[i])
@@ -330,39 +360,45 @@ class _Pass:
             self.pt = np.vstack([self.pt, np.column_stack([cyc[up], t[up], r[up], p[up]])])
         self._join()
 
-    def _polygons(self, batch, t, have) -> None:
+    def _polygons(self, parts, t, have) -> None:
+        """The support polygon about every 5 s (json of one message in a few thousand)."""
         pol = self.an.polygons
         last = pol[-1][0] if pol else -math.inf
-        for i in np.nonzero(have & (t >= last + 5.0))[0][:1]:
-            m = json.loads(bytes(batch[i]))
-            poly = m.get("support_polygon_xy_m")
-            if poly is not None:
-                pol.append((float(t[i]), np.asarray(poly, dtype=float).reshape(-1, 2)))
-                if len(pol) > 50:
-                    self.an.polygons = pol[::2]
+        hits = np.nonzero(have & (t >= last + 5.0))[0][:1]
+        if not hits.size:
+            return
+        i = int(hits[0])
+        for cols, block, (start, end) in parts:  # find the message of row i
+            if i < len(cols):
+                m = json.loads(block.data(int(start[i]), int(end[i])))
+                break
+            i -= len(cols)
+        poly = m.get("support_polygon_xy_m")
+        if poly is not None:
+            pol.append((float(t[hits[0]]), np.asarray(poly, dtype=float).reshape(-1, 2)))
+            if len(pol) > 50:
+                self.an.polygons = pol[::2]
 
     # -- /controller --------------------------------------------------------------------
-    def controller(self, batch: list[bytes]) -> None:
-        a = _columns(batch, _CTRL, 6, _ctrl_row)
-        cyc = np.array(list(map(int, a[0])), dtype=np.int64)
-        cus, re_, pe = _num(a[1]), _num(a[2]), _num(a[3])
+    def controller_chunk(self, block: Block, start, end) -> None:
+        f = _read(_CTRL, block, start, end)
+        cols = np.column_stack([f.icol("cycle"), f.f[:, 1:4], f.icol("frames_rejected"),
+                                f.icol("frames_lost")])  # fmt: skip
+        self.queue("/controller", cols)
+
+    def controller(self, a: np.ndarray) -> None:
+        cyc = a[:, 0].astype(np.int64)
+        cus, re_, pe = a[:, 1], a[:, 2], a[:, 3]
         self.an.compute.add_many(cus[cus > 0])
-        self.ctrl_last = (int(a[5][-1]), int(a[4][-1]))
+        self.ctrl_last = (int(a[-1, 5]), int(a[-1, 4]))
         self.ctrl_max = max(self.ctrl_max, int(cyc.max()))
         self.pc = np.vstack([self.pc, np.column_stack([cyc, re_, pe])])
         el = self.emu_last
         step = max(1, len(cyc) // 50)
-        self.an.loss.extend(
-            np.column_stack(
-                [
-                    cyc[::step] * self.dt,
-                    np.full(len(cyc[::step]), el.get("frames_lost", 0)),
-                    np.full(len(cyc[::step]), el.get("frames_rejected", 0)),
-                    _num(a[5][::step]),
-                    _num(a[4][::step]),
-                ]  # fmt: skip
-            )
-        )
+        k = len(cyc[::step])
+        self.an.loss.columns(cyc[::step] * self.dt, np.full(k, el.get("frames_lost", 0)),
+                             np.full(k, el.get("frames_rejected", 0)), a[::step, 5],
+                             a[::step, 4])  # fmt: skip
         self._join()
 
     def _join(self) -> None:
@@ -373,7 +409,7 @@ class _Pass:
         if it.size:
             ts, r, p = self.pt[it, 1], self.pt[it, 2], self.pt[it, 3]
             re_, pe = self.pc[ic, 1], self.pc[ic, 2]
-            self.an.slope.extend(np.column_stack([ts, r, p, re_, pe]))
+            self.an.slope.columns(ts, r, p, re_, pe)
             keep = ts >= SLOPE_WARMUP_S
             if keep.any():
                 dr, dp = (re_ - r)[keep], (pe - p)[keep]
@@ -388,61 +424,79 @@ class _Pass:
         mt[it] = False
         mc = np.ones(len(cc), dtype=bool)
         mc[ic] = False
-        self.pt = self.pt[mt & (tc > self.ctrl_max)]
-        self.pc = self.pc[mc & (cc > self.truth_max)]
+        self.pt = self.pt[mt & (tc > self.ctrl_max)][-PENDING_MAX:]
+        self.pc = self.pc[mc & (cc > self.truth_max)][-PENDING_MAX:]
 
     # -- others -------------------------------------------------------------------------
-    def emulator(self, data: bytes) -> None:
-        m = json.loads(bytes(data))
-        self.emu_last = m
-        w = m.get("t_wall_ns")
-        if w is not None:
-            self.wall[0] = w if self.wall[0] is None else min(self.wall[0], w)
-            self.wall[1] = w if self.wall[1] is None else max(self.wall[1], w)
-        self.an.misses.add(
-            m["t_s"], m["deadline_misses"], m["commands_timed_out"], m["commands_late"]
-        )
+    def emulator_chunk(self, block: Block, start, end) -> None:
+        f = _read(_EMU, block, start, end)
+        w = f.icol("t_wall_ns")[f.has("t_wall_ns")]
+        if w.size:
+            lo, hi = int(w.min()), int(w.max())
+            self.wall[0] = lo if self.wall[0] is None else min(self.wall[0], lo)
+            self.wall[1] = hi if self.wall[1] is None else max(self.wall[1], hi)
+        last = {}
+        for name in ("deadline_misses", "commands_timed_out", "commands_late",
+                     "frames_rejected", "frames_lost"):  # fmt: skip
+            if f.has(name)[-1]:
+                last[name] = int(f.icol(name)[-1])
+        self.emu_last = last
+        self.an.misses.columns(f.col("t_s"), f.col("deadline_misses"),
+                               f.col("commands_timed_out"), f.col("commands_late"))  # fmt: skip
 
-    def frames_window(self) -> None:
-        """Measured bus load over LOAD_WINDOW_S worth of cycle groups (only for the windows
-        the decimated plot keeps: the load is a plot, not a metric)."""
-        fr = self.frames
-        mc = _CYCLE.match(fr[-1])
-        if mc:
-            self.last_frame_cycle = max(self.last_frame_cycle, int(mc.group(1)))
-        if not self.an.load.wants():
-            self.an.load.skip()
-            self.frames = []
+    def frames_chunk(self, block: Block, tlog, start, end) -> None:
+        """Measured bus load over windows of LOAD_WINDOW_S worth of cycle groups (only for the
+        windows the decimated plot keeps: the load is a plot, not a metric)."""
+        cyc = _read(_FRAMES, block, start, end).icol("cycle")
+        self.last_frame_cycle = max(self.last_frame_cycle, int(cyc.max()))
+        i, n, load = 0, len(start), self.an.load
+        while i < n:
+            if self.win_n == 0:
+                self.win_t0 = (int(tlog[i]) - self.t0) * 1e-9
+                self.win_want, self.win_busy = load.wants(), 0.0
+            take = min(self.window - self.win_n, n - i)
+            if self.win_want:
+                self.win_busy += dlc_busy(block.buf, start[i : i + take], end[i : i + take],
+                                          self.lut)  # fmt: skip
+            self.win_n += take
+            i += take
+            if self.win_n == self.window:
+                self.close_window()
+
+    def close_window(self) -> None:
+        if not self.win_n:
             return
-        dlc = np.array(_DLC.findall(b"".join(fr)), dtype=np.int64)
-        busy = float(self.lut[np.minimum(dlc, 64)].sum())
-        span = len(fr) * self.dt
-        self.an.load.add(self.frames_t0 + span / 2, 100.0 * busy / span)
-        self.frames = []
+        if self.win_want:
+            span = self.win_n * self.dt
+            self.an.load.add(self.win_t0 + span / 2, 100.0 * self.win_busy / span)
+        else:
+            self.an.load.skip()
+        self.win_n = 0
 
-    def signals_block(self, items: list) -> None:
-        if self.heartbeat is None:
-            self.heartbeat = "/controller" not in self.reader.channels
+    def signals_chunk(self, block: Block, tlog, start, end) -> None:
+        if self.heartbeat is None:  # no controller internals logged (e.g. `hil record`)
+            self.heartbeat = "/controller" not in block.known
         if self.heartbeat:
-            vals = _HB_US.findall(b"\n".join(d for _, d in items))
-            self.an.heartbeat.add_many(np.array(vals, dtype=float))
+            us, ok = np.empty(len(start)), np.empty(len(start), np.uint8)
+            first_number(block.buf, start, end, _HEARTBEAT, us, ok)
+            self.an.heartbeat.add_many(us[ok == 1])
         first = (-self.signals_seen) % SIGNALS_EVERY
-        self.signals_seen += len(items)
-        for t_ns, data in items[first::SIGNALS_EVERY]:
-            s = self.an.joints_time
+        self.signals_seen += len(start)
+        s = self.an.joints_time
+        for i in range(first, len(start), SIGNALS_EVERY):
             if not s.wants():  # decimated plot: decode only the samples it keeps
                 s.skip()
                 continue
             s.add(0.0)
-            _joints(
-                self.an, (t_ns - self.t0) * 1e-9, json.loads(bytes(data)), self.joint_names, self.nj
-            )
+            m = json.loads(block.data(int(start[i]), int(end[i])))
+            _joints(self.an, (int(tlog[i]) - self.t0) * 1e-9, m, self.joint_names, self.nj)
 
-    def event(self, t: float, data: bytes) -> None:
+    def events_chunk(self, block: Block, tlog, start, end) -> None:
         an = self.an
-        an.n_events += 1
-        if len(an.events) < 500:
-            m = json.loads(bytes(data))
+        an.n_events += len(start)
+        for i in range(min(len(start), 500 - len(an.events))):
+            m = json.loads(block.data(int(start[i]), int(end[i])))
+            t = (int(tlog[i]) - self.t0) * 1e-9
             an.events.append((t, m.get("level", 0), m.get("name", ""), m.get("message", "")))
 
 
@@ -450,41 +504,29 @@ def analyse(reader: LogReader, joints_plotted: int = 6) -> Analysis:
     """One pass over the log; see Analysis."""
     an = Analysis()
     st = _Pass(an, reader, joints_plotted)
-    window = 100
-    batches = st.batches
-    for block in reader.blocks(TOPICS):
-        for topic, items in block.items():
-            an.topics[topic] = an.topics.get(topic, 0) + len(items)
+    for block in reader.chunks(TOPICS):
+        got = block.topics
+        if not got:
+            continue
+        for topic, (tlog, _, _) in got.items():
+            an.topics[topic] = an.topics.get(topic, 0) + len(tlog)
         if st.t0 is None:
-            st.start(min(v[0][0] for v in block.values()))
-            window = max(1, int(round(LOAD_WINDOW_S / st.dt)))
-        t0 = st.t0
-        for topic in ("/truth", "/controller"):
-            items = block.get(topic)
-            if items:
-                b = batches[topic]
-                b.extend(d for _, d in items)
-                if len(b) >= BATCH:
-                    (st.truth if topic == "/truth" else st.controller)(b)
-                    batches[topic] = []
-        for _, data in block.get("/emulator", ()):
-            st.emulator(data)
-        for t_ns, data in block.get("/can/frames", ()):
-            if not st.frames:
-                st.frames_t0 = (t_ns - t0) * 1e-9
-            st.frames.append(data)
-            if len(st.frames) >= window:
-                st.frames_window()
-        sig = block.get("/can/signals")
-        if sig:
-            st.signals_block(sig)
-        for t_ns, data in block.get("/events", ()):
-            st.event((t_ns - t0) * 1e-9, data)
-    for topic in ("/truth", "/controller"):
-        if batches[topic]:
-            (st.truth if topic == "/truth" else st.controller)(batches[topic])
-    if st.frames:
-        st.frames_window()
+            st.start(min(int(v[0].min()) for v in got.values()))
+        if "/emulator" in got:
+            st.emulator_chunk(block, *got["/emulator"][1:])
+        if "/truth" in got:
+            st.truth_chunk(block, *got["/truth"][1:])
+        if "/controller" in got:
+            st.controller_chunk(block, *got["/controller"][1:])
+        if "/can/frames" in got:
+            st.frames_chunk(block, *got["/can/frames"])
+        if "/can/signals" in got:
+            st.signals_chunk(block, *got["/can/signals"])
+        if "/events" in got:
+            st.events_chunk(block, *got["/events"])
+    st.flush("/truth")
+    st.flush("/controller")
+    st.close_window()
     return _finish(an, st, reader)
 
 

@@ -10,13 +10,16 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import struct
+import threading
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import lz4.frame
+import numpy as np
 import zstandard
 
 from hil.errors import UserError
@@ -67,10 +70,43 @@ class Channel:
 
 
 @dataclass
+class Block:
+    """One chunk's messages: `topics[topic] = (log_time_ns, start, end)` int64 arrays, the
+    data of message m being raw[start[m]:end[m]] (`buf` is the same bytes as uint8)."""
+
+    raw: bytes
+    buf: np.ndarray
+    topics: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    #: topics whose channel was defined up to this chunk (in file order)
+    known: frozenset = frozenset()
+
+    def data(self, start: int, end: int) -> bytes:
+        return self.raw[start:end]
+
+    @staticmethod
+    def join(blocks: list[Block]) -> Block:
+        """One Block of several, in order."""
+        if len(blocks) == 1:
+            return blocks[0]
+        raw = b"".join(b.raw for b in blocks)
+        out = Block(raw, np.frombuffer(raw, dtype=np.uint8), known=blocks[-1].known)
+        parts: dict[str, list] = {}
+        off = 0
+        for b in blocks:
+            for topic, (t, s, e) in b.topics.items():
+                parts.setdefault(topic, []).append((t, s + off, e + off))
+            off += len(b.raw)
+        for topic, ps in parts.items():
+            out.topics[topic] = tuple(np.concatenate([p[i] for p in ps]) for i in range(3))
+        return out
+
+
+@dataclass
 class LogReader:
     """Streams one or more MCAP files (a rolled-over log in order).
 
-    messages(topics) yields (topic, log_time_ns, publish_time_ns, data bytes) in file order;
+    messages(topics) yields (topic, log_time_ns, publish_time_ns, data bytes) in file order,
+    chunks(topics) the same per chunk as numpy index arrays (Block);
     attachments {name: bytes} and metadata {name: {k: v}} fill in as the files are read
     (hil/recording writes them at the start of each file).
     """
@@ -118,16 +154,28 @@ class LogReader:
         want = None if topics is None else set(topics)
         self.recovery = []
         for p in self.paths:
-            for block in self._file(p, want, None):
+            for block in self._file(p, want, False):
                 yield from block
 
-    def blocks(self, topics=None) -> Iterator[dict[str, list[tuple[int, bytes]]]]:
-        """Per chunk: {topic: [(log_time_ns, data memoryview), ...]}, each topic in file order
-        (the fast path of `hil analyze`: no per-message generator, no copies)."""
+    def chunks(self, topics=None, prefetch: bool = True) -> Iterator[Block]:
+        """Per chunk, a Block: the decompressed bytes and, per topic, numpy arrays of the log
+        times and data offsets of its messages, in file order (the fast path of `hil
+        analyze`: records are walked by a compiled kernel, no Python code per message).
+
+        Consecutive small chunks (a recorder closes one every second of wall time) come
+        merged into Blocks of about MERGE_BYTES, so the caller's per-block work is paid once
+        per few MB, not per chunk. prefetch: read, decompress and index the next Blocks in a
+        thread (the zstd, CRC and kernel calls release the GIL, so this overlaps with the
+        caller's work on 2 cores); at most PREFETCH Blocks wait, so memory stays bounded."""
         want = None if topics is None else set(topics)
         self.recovery = []
-        for p in self.paths:
-            yield from self._file(p, want, True)
+
+        def produce():
+            for p in self.paths:
+                yield from self._file(p, want, True)
+
+        merged = _merged(produce(), MERGE_BYTES)
+        yield from _prefetched(merged, PREFETCH) if prefetch else merged
 
     def decoded(self, topics=None) -> Iterator[tuple[str, int, dict]]:
         """(topic, log_time_ns, JSON object) of JSON channels."""
@@ -135,7 +183,7 @@ class LogReader:
             yield topic, t, json.loads(data)
 
     # -- one file -----------------------------------------------------------------------
-    def _file(self, path: str, want, bucket) -> Iterator:
+    def _file(self, path: str, want, index: bool) -> Iterator:
         size = os.path.getsize(path)
         rec = Recovery(path=path, size=size)
         self.recovery.append(rec)
@@ -166,13 +214,17 @@ class LogReader:
                         return
                     rec.chunks += 1
                     try:
-                        got = self._records(inner, chans, schemas, want, rec, bucket)
+                        got = (self._index if index else self._records)(
+                            inner, chans, schemas, want, rec
+                        )
                     except struct.error as e:
                         rec.stopped_at, rec.reason = pos - 9 - length, f"damaged chunk ({e})"
                         return
                     yield got
                 elif op in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE):
-                    yield self._records(head + body, chans, schemas, want, rec, bucket)
+                    yield (self._index if index else self._records)(
+                        head + body, chans, schemas, want, rec
+                    )
                 elif op == OP_ATTACHMENT:
                     self._attachment(body)
                 elif op == OP_METADATA:
@@ -183,14 +235,11 @@ class LogReader:
                 elif op == OP_DATA_END:
                     pass
 
-    def _records(self, buf, chans, schemas, want, rec, bucket):
-        """The messages of one chunk: a list in order, or (bucket) a dict of lists by topic."""
+    def _records(self, buf, chans, schemas, want, rec) -> list:
+        """The messages of one chunk, in order: (topic, log time, publish time, bytes)."""
         n, i = len(buf), 0
         unpack_rec, unpack_msg = _REC.unpack_from, _MSG.unpack_from
-        out_list: list = []
-        out: dict = {}
-        count = 0
-        mv = memoryview(buf)  # blocks() hands out views (no copy); messages() copies
+        out: list = []
         while i + 9 <= n:
             op, length = unpack_rec(buf, i)
             j = i + 9
@@ -201,30 +250,46 @@ class LogReader:
                 cid, _, t_log, t_pub = unpack_msg(buf, j)
                 ch = chans.get(cid)
                 if ch is not None and ch[1]:
-                    count += 1
-                    if bucket:
-                        ch[2].append((t_log, mv[j + 22 : end]))
-                    else:
-                        out_list.append((ch[0], t_log, t_pub, buf[j + 22 : end]))
-            elif op == OP_CHANNEL:
-                cid, sid = struct.unpack_from("<HH", buf, j)
-                topic, k = _string(buf, j + 4)
-                enc, _ = _string(buf, k)
-                chans[cid] = (topic, want is None or topic in want, [])
-                self.channels[topic] = Channel(cid, topic, enc, schemas.get(sid, ""))
-            elif op == OP_SCHEMA:
-                sid = _U16.unpack_from(buf, j)[0]
-                name, _ = _string(buf, j + 2)
-                schemas[sid] = name
+                    out.append((ch[0], t_log, t_pub, buf[j + 22 : end]))
+            elif op in (OP_CHANNEL, OP_SCHEMA):
+                self._define(buf, op, j, chans, schemas, want)
             i = end
-        rec.messages += count
-        if not bucket:
-            return out_list
-        for cid, ch in list(chans.items()):
-            if ch[2]:
-                out.setdefault(ch[0], []).extend(ch[2])
-                chans[cid] = (ch[0], ch[1], [])
+        rec.messages += len(out)
         return out
+
+    def _index(self, buf, chans, schemas, want, rec) -> Block:
+        """The messages of one chunk as a Block (see chunks)."""
+        from hil.analysis import scan
+
+        arr = np.frombuffer(buf, dtype=np.uint8)
+        op, start, end, cid, tlog, status = scan.records(arr)
+        if status:
+            raise struct.error("record runs past the end of its chunk")
+        for k in np.nonzero((op == OP_CHANNEL) | (op == OP_SCHEMA))[0].tolist():
+            self._define(buf, int(op[k]), int(start[k]), chans, schemas, want)
+        block = Block(buf, arr, known=frozenset(self.channels))
+        msg = op == OP_MESSAGE
+        if msg.any():
+            for c, ch in chans.items():
+                if not ch[1]:
+                    continue
+                sel = msg & (cid == c)
+                if sel.any():
+                    block.topics[ch[0]] = (tlog[sel], start[sel], end[sel])
+                    rec.messages += int(sel.sum())
+        return block
+
+    def _define(self, buf, op: int, j: int, chans, schemas, want) -> None:
+        if op == OP_CHANNEL:
+            cid, sid = struct.unpack_from("<HH", buf, j)
+            topic, k = _string(buf, j + 4)
+            enc, _ = _string(buf, k)
+            chans[cid] = (topic, want is None or topic in want)
+            self.channels[topic] = Channel(cid, topic, enc, schemas.get(sid, ""))
+        else:
+            sid = _U16.unpack_from(buf, j)[0]
+            name, _ = _string(buf, j + 2)
+            schemas[sid] = name
 
     def _attachment(self, body: bytes) -> None:
         k = 16
@@ -244,6 +309,71 @@ class LogReader:
             val, k = _string(body, k)
             out[key] = val
         self.metadata[name] = out
+
+
+#: Blocks read ahead by LogReader.chunks.
+PREFETCH = 2
+#: LogReader.chunks merges consecutive chunks up to about this many uncompressed bytes.
+MERGE_BYTES = 4 << 20
+
+
+def _merged(blocks: Iterator[Block], min_bytes: int) -> Iterator[Block]:
+    """Consecutive Blocks joined until they hold min_bytes (messages stay in file order)."""
+    pending: list[Block] = []
+    size = 0
+    for b in blocks:
+        if not b.topics:
+            continue
+        pending.append(b)
+        size += len(b.raw)
+        if size >= min_bytes:
+            yield Block.join(pending)
+            pending, size = [], 0
+    if pending:
+        yield Block.join(pending)
+
+
+def _prefetched(gen: Iterator, depth: int) -> Iterator:
+    """Items of `gen`, produced by a worker thread at most `depth` ahead; the worker's
+    exceptions are raised here, and closing this generator stops the worker."""
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    end = object()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def work() -> None:
+        try:
+            for item in gen:
+                if not put((None, item)):
+                    break
+            else:
+                put((end, None))
+        except BaseException as exc:  # handed to the consumer
+            put((end, exc))
+        finally:
+            gen.close()
+
+    worker = threading.Thread(target=work, name="hil-log-prefetch", daemon=True)
+    worker.start()
+    try:
+        while True:
+            tag, item = q.get()
+            if tag is end:
+                if item is not None:
+                    raise item
+                return
+            yield item
+    finally:
+        stop.set()
+        worker.join()
 
 
 def _string(buf, k: int) -> tuple[str, int]:

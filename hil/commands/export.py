@@ -21,7 +21,9 @@ EXAMPLES = """examples:
   hil export logs/run.mcap --format asc --out run.asc    # Vector ASC; blf: Vector BLF
 
 Tables: truth, controller, estimator, emulator, events, frames (raw) and one per DBC message
-of decoded signals (signals_<MESSAGE>); arrays become columns name_0, name_1, ...
+of signals decoded from every raw frame with the log's DBC (signals_<MESSAGE>, every bus
+cycle; the log's /can/signals channel has them at a lower rate); arrays become columns
+name_0, name_1, ...
 CAN logs are written with python-can's writers (can.Logger), so candump/canplayer,
 cantools (`python -m cantools decode`), python-can's player and vendor tools read them.
 """
@@ -158,33 +160,43 @@ class _ParquetSink:
 
 
 def _tables(reader, out_dir: Path, fmt: str) -> list[str]:
+    from hil.analysis.metrics import _contract
+    from hil.recording.encode import FrameDecoder
+
     tabs = _Tables(out_dir, fmt)
-    for topic, t_ns, data in reader.decoded():
+    dec = None
+    for topic, t_ns, t_pub, raw in reader.messages():
+        if topic not in TABLE_TOPICS and topic != "/can/frames":
+            continue
+        data = json.loads(raw)
         if topic in TABLE_TOPICS:
             row = {"log_time_ns": t_ns, **flatten(data)}
+            if topic == "/controller" and "t_wall_ns" not in row:
+                row = {"log_time_ns": t_ns, "t_wall_ns": t_pub, **flatten(data)}
             tabs.add(TABLE_TOPICS[topic], row)
-        elif topic == "/can/frames":
-            t0 = data.get("t_wall_ns", 0)
-            for f in data.get("frames", []):
-                tabs.add(
-                    "frames",
-                    {
-                        "log_time_ns": t_ns,
-                        "cycle": data["cycle"],
-                        "t_wall_ns": t0 + 1000 * f["t_us"],
-                        "id": f["id"],
-                        "dir": f["dir"],
-                        "dlc": f["dlc"],
-                        "fd": f["fd"],
-                        "brs": f["brs"],
-                        "data": f["data"],
-                    },
-                )
-        elif topic == "/can/signals":
-            cyc = data.get("cycle")
-            for name, sig in data.items():
-                if isinstance(sig, dict):
-                    tabs.add(f"signals_{name}", {"log_time_ns": t_ns, "cycle": cyc, **sig})
+            continue
+        if dec is None:  # signals at full rate: every raw frame decoded with the log's DBC
+            dec = FrameDecoder(_contract(reader.preload()))
+        t0 = data.get("t_wall_ns", 0)
+        for f in data.get("frames", []):
+            payload = bytes.fromhex(f["data"])
+            tabs.add(
+                "frames",
+                {
+                    "log_time_ns": t_ns,
+                    "cycle": data["cycle"],
+                    "t_wall_ns": t0 + 1000 * f["t_us"],
+                    "id": f["id"],
+                    "dir": f["dir"],
+                    "dlc": f.get("dlc", len(payload)),
+                    "fd": f["fd"],
+                    "brs": f["brs"],
+                    "data": f["data"],
+                },
+            )
+            name, _, sig = dec.decode(f["id"], payload)
+            if sig:
+                tabs.add(f"signals_{name}", {"log_time_ns": t_ns, "cycle": data["cycle"], **sig})
     return tabs.close()
 
 

@@ -18,6 +18,8 @@ EXAMPLES = """examples:
   hil run --bus udp_multicast:ff11:7079:7468:6f6e:6465:6d6f:6d63:6173@43200 --realtime
   hil run --duration 60 --log logs/sine.mcap   # then: hil analyze logs/sine.mcap
   hil run --no-log --json                   # no MCAP log (default: one in logs/)
+  hil run --wire-timing --wire-data-bitrate 2e6   # an overloaded FD bus: late commands
+  hil run --pipeline --duration 60          # commands act one cycle later; ~2x faster
 
 exit status: 0 if the robot stayed up, 1 if it fell, 2 on bad input.
 """
@@ -81,6 +83,7 @@ def register(sub) -> None:
     from hil.commands.soak import add_secoc_arg  # SecOC
 
     add_secoc_arg(p)
+    add_wire_args(p)
     add_log_args(p)  # recording (hil/recording)
     p.set_defaults(func=run)
 
@@ -101,6 +104,55 @@ def add_log_args(p) -> None:
         metavar="MIN",
         help="start a new log file every MIN minutes of simulated time (default 10; 0: never)",
     )
+
+
+def add_wire_args(p) -> None:
+    """--wire-timing, --wire-data-bitrate, --wire-latency-us (hil run / hil soak)."""
+    g = p.add_argument_group("bus timing (lockstep only)")
+    g.add_argument(
+        "--wire-timing",
+        action="store_true",
+        help="model each frame's time on the wire (ID arbitration, the DBC's bitrates): a "
+        "command that ends on the wire after its 1 ms deadline is dropped and counted",
+    )
+    g.add_argument(
+        "--pipeline",
+        action="store_true",
+        help="pipelined lockstep: the robot steps while the controller computes, so commands act "
+        "one cycle (1 ms) later, as on a real bus; about twice as fast on 2 cores",
+    )
+    g.add_argument(
+        "--wire-data-bitrate",
+        type=float,
+        metavar="BPS",
+        help="FD data-phase bitrate of the wire model (default: the DBC's; implies --wire-timing)",
+    )
+    g.add_argument(
+        "--wire-latency-us",
+        type=float,
+        metavar="US",
+        help="controller compute time between its last sensor frame and its commands "
+        "(default 200; implies --wire-timing)",
+    )
+
+
+def wire_from_args(args) -> dict | None:
+    wire: dict = {}
+    if getattr(args, "wire_data_bitrate", None) is not None:
+        wire["data_bitrate"] = args.wire_data_bitrate
+    if getattr(args, "wire_latency_us", None) is not None:
+        wire["peer_latency_s"] = args.wire_latency_us * 1e-6
+    if wire or getattr(args, "wire_timing", False):
+        from hil.runner import check_wire_timing
+
+        try:
+            check_wire_timing(wire, realtime=bool(getattr(args, "realtime", False)))
+        except UserError as exc:
+            msg = str(exc).replace("wire timing data_bitrate", "--wire-data-bitrate")
+            msg = msg.replace("wire timing peer_latency_s", "--wire-latency-us (in s)")
+            raise UserError(msg) from None
+        return wire
+    return None
 
 
 def log_path_from_args(args, kind: str) -> str | None:
@@ -171,6 +223,10 @@ def config_from_args(args) -> object:
         from hil.commands.soak import secoc_key_from_args
 
         base["secoc_key"] = secoc_key_from_args(args)
+    wire = wire_from_args(args)
+    if wire is not None:
+        base["wire_timing"] = wire
+    base["pipeline"] = bool(getattr(args, "pipeline", False) or base.get("pipeline", False))
     return RunConfig(**base, law=law, world=world)
 
 

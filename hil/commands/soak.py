@@ -15,6 +15,8 @@ EXAMPLES = """examples:
   hil soak --duration 90 --faults my_plan.toml --seed 7 --junit soak.xml
   hil soak --duration 60 --secoc-key 00112233445566778899aabbccddeeff --rogue
   hil soak --duration 60 --no-log
+  hil soak --duration 60 --wire-timing        # frames take their wire time (ID arbitration)
+  hil soak --duration 1h --pipeline           # pipelined lockstep: about twice as fast
 
 criteria (one JUnit testcase each): never_fell, com_error, slope_error, frames_reconciled,
 fault_responses, no_crash_no_hang, log_intact. Bounds are in the plan's [criteria] table.
@@ -60,6 +62,9 @@ def register(sub) -> None:
     p.add_argument("--junit", metavar="FILE", help="write JUnit XML (one testcase per criterion)")
     p.add_argument("--report", metavar="FILE", help="write the full JSON report (with events)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    from hil.commands.run import add_wire_args
+
+    add_wire_args(p)
     add_log_args(p)
     p.set_defaults(func=run)
 
@@ -129,7 +134,7 @@ def print_table(rep: dict, file=sys.stdout) -> None:
 
 
 def run(args) -> int:
-    from hil.commands.run import log_path_from_args
+    from hil.commands.run import log_path_from_args, wire_from_args
     from hil.faultplan import load_plan
     from hil.soak import SoakConfig, junit_xml, run_soak
 
@@ -144,6 +149,8 @@ def run(args) -> int:
         bus=args.bus,
         secoc_key=_key(args.secoc_key),
         rogue=args.rogue,
+        wire_timing=wire_from_args(args),
+        pipeline=args.pipeline,
     )
     log = log_path_from_args(args, "soak")
     rep = run_soak(

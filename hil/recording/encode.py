@@ -37,11 +37,23 @@ def fa(a) -> list:
     return [None if not math.isfinite(v) else v for v in a.ravel().tolist()]
 
 
-#: Decoded signals are written for one bus cycle in this many (100 Hz at 1 kHz): they repeat
-#: what /can/frames holds raw at every cycle (`hil export` rebuilds them at full rate), and at
-#: full rate they were 45 % of the log (1.42 GB/h instead of the 1 GB/h budget).
-SIGNALS_EVERY = 10
+#: Decoded signals are written for one bus cycle in this many (50 Hz at 1 kHz): they repeat
+#: what /can/frames holds raw at every cycle (`hil export` decodes every frame with the
+#: attached DBC), and at full rate they were 45 % of the log (1.42 GB/h, budget 1 GB/h).
+SIGNALS_EVERY = 20
 
+#: Contact-derived /truth fields (every CONTACT_EVERY-th cycle), after the 1 kHz ones.
+_CONTACT_KEYS = (
+    "support_centre_xy_m",
+    "stability_margin_m",
+    "foot_contact",
+    "fell",
+    "fell_reason",
+    "base_pos_m",
+    "base_quat_xyzw",
+    "q_rad",
+    "support_polygon_xy_m",
+)
 #: E2E protection fields: in the raw frames, left out of the decoded signals.
 E2E_FIELDS = ("CRC", "CNT")
 
@@ -80,14 +92,19 @@ class _MsgConv:
 
 
 class FrameDecoder:
-    """Raw frame -> (name, sender, decoded signal dict) from the DBC, and the SYNC cycle."""
+    """Raw frame -> (name, sender, decoded signal dict) from the DBC, and the SYNC cycle.
 
-    def __init__(self, contract) -> None:
+    every: convert the signals only of the bus cycles that are a multiple of it (the others
+    get SKIPPED: their length is checked and a SYNC still sets `cycle`); None: every cycle.
+    """
+
+    def __init__(self, contract, every: int | None = None) -> None:
         self.contract = contract
+        self.every = every
         self._msg = {}
         for spec in contract.specs.values():
             m = contract.db.get_message_by_frame_id(spec.frame_id)
-            self._msg[spec.frame_id] = (spec, _MsgConv(spec, m))
+            self._msg[spec.frame_id] = (spec, _MsgConv(spec, m), spec.layout.unpack_fast)
         self.sync_id = contract.groups["sync"][0].frame_id
         self.cycle = -1
 
@@ -95,13 +112,20 @@ class FrameDecoder:
         got = self._msg.get(frame_id)
         if got is None:
             return "", "", None
-        spec, conv = got
+        spec, conv, unpack = got
         if len(data) != spec.length:
             return spec.name, spec.sender, None
-        raw = spec.layout.unpack(data)
+        raw = None
         if frame_id == self.sync_id:
+            raw = unpack(data)
             self.cycle = int(raw[spec.cycle_index])
-        return spec.name, spec.sender, conv.decode(raw)
+        if self.every is not None and self.cycle % self.every:
+            return spec.name, spec.sender, SKIPPED
+        return spec.name, spec.sender, conv.decode(unpack(data) if raw is None else raw)
+
+
+#: FrameDecoder.decode's signals of a frame whose cycle is not converted (length checked).
+SKIPPED: dict = {}
 
 
 def _json(obj) -> bytes:
@@ -114,7 +138,26 @@ def _json(obj) -> bytes:
 
 
 def _r6(*vals) -> list:
-    return np.round(np.array(vals, dtype=float), DECIMALS).tolist()
+    """Floats rounded to 6 decimals exactly as numpy.round (rint(x * 1e6) / 1e6, the sign of
+    zero kept); non-finite values pass through."""
+    out = []
+    for v in vals:
+        m = float(v) * 1e6
+        if m - m == 0.0:  # finite
+            r = round(m)
+            out.append(r / 1e6 if r else math.copysign(0.0, m))
+        else:
+            out.append(float(v))
+    return out
+
+
+def _n(x: float) -> str:
+    """A float as JSON (its repr, like json.dumps), null if not finite."""
+    r = repr(x)
+    return "null" if r in _NOT_FINITE else r
+
+
+_NOT_FINITE = ("nan", "inf", "-inf")
 
 
 class Encoder:
@@ -135,7 +178,7 @@ class Encoder:
         log_time_from_wall: bool = False,
     ) -> None:
         self.w = writer
-        self.dec = FrameDecoder(contract)
+        self.dec = FrameDecoder(contract, every=SIGNALS_EVERY)
         self.base_ns = base_ns
         self.dt_ns = int(round(contract.cycle_s * 1e9))
         self.scene = scene
@@ -182,7 +225,9 @@ class Encoder:
             f'"fd":{"true" if is_fd else "false"},"brs":{"true" if brs else "false"},'
             f'"data":"{data.hex()}"}}'
         )
-        if sig is not None:
+        if sig is SKIPPED:
+            pass
+        elif sig is not None:
             self._signals[name] = sig
         elif name:
             self.event(
@@ -232,18 +277,26 @@ class Encoder:
         )
         com = np.asarray(com, dtype=float)
         v = _r6(t_s, roll, pitch, droll, dpitch, com[0], com[1], com[2], slip)
-        truth = {
-            "cycle": k,
-            "t_s": v[0],
-            "ramp_roll_rad": v[1],
-            "ramp_pitch_rad": v[2],
-            "ramp_roll_rate_radps": v[3],
-            "ramp_pitch_rate_radps": v[4],
-            "com_world_m": v[5:8],
-            "foot_slip_m": v[8],
-        }
+        n = [_n(x) for x in v]
+        # the 1 kHz part as an f-string (json.dumps of the same dict gives the same bytes)
+        text = (
+            f'{{"cycle":{k},"t_s":{n[0]},"ramp_roll_rad":{n[1]},"ramp_pitch_rad":{n[2]},'
+            f'"ramp_roll_rate_radps":{n[3]},"ramp_pitch_rate_radps":{n[4]},'
+            f'"com_world_m":[{n[5]},{n[6]},{n[7]}],"foot_slip_m":{n[8]}'
+        )
         fell = False
+        truth = None
         if c is not None:
+            truth = {
+                "cycle": k,
+                "t_s": v[0],
+                "ramp_roll_rad": v[1],
+                "ramp_pitch_rad": v[2],
+                "ramp_roll_rate_radps": v[3],
+                "ramp_pitch_rate_radps": v[4],
+                "com_world_m": v[5:8],
+                "foot_slip_m": v[8],
+            }
             corners, margin, poly, contact, fell, fell_reason, base_p, base_q, q = c
             corners = np.asarray(corners, dtype=float).reshape(-1, 2)
             centre = corners.mean(axis=0) if len(corners) else np.full(2, np.nan)
@@ -258,8 +311,10 @@ class Encoder:
                 q_rad=fa(q),
                 support_polygon_xy_m=np.round(np.asarray(poly, float), 5).tolist(),
             )
+            extra = {key: truth[key] for key in _CONTACT_KEYS}
+            text += "," + _json(extra).decode()[1:-1]
         t_wall -= t_wall % 1000
-        self.w.write_raw("/truth", t, _json(truth), t_wall)
+        self.w.write_raw("/truth", t, (text + "}").encode(), t_wall)
         self.counts["truth"] += 1
         if c is not None and self.scene is not None and k % self.scene_every == 0:
             cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
@@ -319,22 +374,15 @@ class Encoder:
         t_wall -= t_wall % 1000
         tx, ty = target
         cx, cy = com
-        v = _r6(roll, pitch, tx, ty, cx, cy, tx - cx, ty - cy)
-        msg = {
-            "cycle": k,
-            "t_wall_ns": t_wall,
-            "compute_us": round(float(cus), 1),
-            "state": int(state),
-            "flags": int(flags),
-            "roll_est_rad": v[0],
-            "pitch_est_rad": v[1],
-            "target_xy_m": v[2:4],
-            "com_xy_m": v[4:6],
-            "error_xy_m": v[6:8],
-            "frames_rejected": rej,
-            "frames_lost": lost,
-        }
-        self.w.write_raw("/controller", t, _json(msg), t_wall)
+        n = [_n(x) for x in _r6(roll, pitch, tx, ty, cx, cy, tx - cx, ty - cy)]
+        # the wall time is the message's publish_time (not repeated in the JSON)
+        text = (
+            f'{{"cycle":{k},"compute_us":{_n(round(float(cus), 1))},"state":{int(state)},'
+            f'"flags":{int(flags)},"roll_est_rad":{n[0]},"pitch_est_rad":{n[1]},'
+            f'"target_xy_m":[{n[2]},{n[3]}],"com_xy_m":[{n[4]},{n[5]}],'
+            f'"error_xy_m":[{n[6]},{n[7]}],"frames_rejected":{int(rej)},"frames_lost":{int(lost)}}}'
+        )
+        self.w.write_raw("/controller", t, text.encode(), t_wall)
         self.counts["controller"] += 1
         if e is not None:
             r, p, dr, dp, sr, sp, bias, healthy, gated, stale, x, P = e

@@ -19,8 +19,9 @@ from pathlib import Path
 
 from hil.recording.writer import LogWriteError, LogWriter, preflight
 
-#: Measured on a 30 s default run (393 B per 1 ms cycle, docs/logging.md), rounded up.
-BYTES_PER_SIM_S = 400_000
+#: Disk room asked for per simulated second before a run: a 20 s default run writes 230 B per
+#: 1 ms cycle (docs/logging.md); fault scenarios (events, retransmissions) write more.
+BYTES_PER_SIM_S = 300_000
 #: robot_emu's trace reads contact-derived truth every 10 cycles; the tap follows it.
 CONTACT_EVERY = 10
 QUEUE_BATCHES = 2000  # 40 s of 20-cycle batches from each node

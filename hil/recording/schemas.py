@@ -215,7 +215,6 @@ EMULATOR = _obj(
 CONTROLLER = _obj(
     {
         "cycle": INT,
-        "t_wall_ns": INT,
         "compute_us": _d(NUM, "decode + estimator + SESC + law + encode + send (us)"),
         "state": _d(INT, "0 init, 1 run, 2 hold"),
         "flags": _d(INT, "heartbeat flag bits, docs/protocol.md"),
@@ -228,7 +227,7 @@ CONTROLLER = _obj(
         "frames_lost": _d(INT, "running total at the controller's receiver"),
     },
     title="hil.ControllerCycle",
-    desc="Controller internals of one cycle",
+    desc="Controller internals of one cycle (its wall time is the message's publish_time)",
 )
 
 ESTIMATOR = _obj(

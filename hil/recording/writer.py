@@ -29,22 +29,33 @@ PROFILE = "hoap3-hil"
 MIN_FREE_BYTES = 64 * 1024 * 1024
 
 
-#: zstd level of the chunks. mcap's Writer calls zstandard.compress() at the default level 3;
-#: level 9 makes logs ~20 % smaller for ~4x the (off-loop) CPU, measured in docs/logging.md.
-ZSTD_LEVEL = 9
+#: zstd parameters of the chunks. mcap's Writer calls zstandard.compress() at the default level
+#: 3. An optimal parser (btopt) with 3-byte matches finds the short repeats of the hex payloads
+#: and the JSON numbers from one cycle to the next: 9 % smaller logs than level 9 (whose lazy
+#: matcher needs 5 bytes) for ~150 us more recorder CPU per 1 kHz cycle, off the control loop;
+#: decompression is as fast. Measured in docs/logging.md ("Size and speed").
+ZSTD_PARAMS = zstandard.ZstdCompressionParameters(
+    window_log=20,  # 1 MiB: a chunk's cycles repeat each other within a few kB
+    chain_log=16,
+    hash_log=17,
+    search_log=1,
+    min_match=3,
+    target_length=256,
+    strategy=zstandard.STRATEGY_BTOPT,
+)
 
 
 class _Zstd:
-    """Stand-in for the zstandard module inside mcap.writer, with a chosen level."""
+    """Stand-in for the zstandard module inside mcap.writer, with chosen parameters."""
 
-    def __init__(self, level: int) -> None:
-        self._c = zstandard.ZstdCompressor(level=level)
+    def __init__(self, params: zstandard.ZstdCompressionParameters) -> None:
+        self._c = zstandard.ZstdCompressor(compression_params=params)
 
     def compress(self, data: bytes) -> bytes:
         return self._c.compress(data)
 
 
-mcap.writer.zstandard = _Zstd(ZSTD_LEVEL)
+mcap.writer.zstandard = _Zstd(ZSTD_PARAMS)
 
 
 class LogWriteError(UserError):
