@@ -14,6 +14,7 @@ from hil.campaign import (
     CampaignError,
     parse_campaign,
     row,
+    run_campaign,
     soak_argv,
     summary_png,
     write_results,
@@ -85,23 +86,38 @@ def test_cli_bad_spec_exits_2(tmp_path):
 
 
 def test_address_without_dask_is_a_one_line_error(tmp_path):
-    pytest.importorskip("tomllib")
-    try:
-        import dask.distributed  # noqa: F401
-
-        pytest.skip("dask is installed here")
-    except ImportError:
-        pass
+    """dask.distributed made unimportable in the child: --address names the missing extra."""
     spec = tmp_path / "c.toml"
     spec.write_text('faults = ["none"]\nduration = "1"\n')
+    code = (
+        "import sys; sys.modules['dask'] = sys.modules['dask.distributed'] = None; "
+        "from hil.cli import main; "
+        f"sys.exit(main(['campaign', {str(spec)!r}, '--address', 'tcp://127.0.0.1:1']))"
+    )
     p = subprocess.run(
-        [sys.executable, "-m", "hil.cli", "campaign", str(spec), "--address", "tcp://[::1]:1"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        cwd=tmp_path,
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=tmp_path
     )
     assert p.returncode == 2 and "dask" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_a_campaign_runs_on_a_dask_cluster(tmp_path):
+    """A real dask.distributed scheduler and worker on 127.0.0.1 run a 2-cell matrix."""
+    distributed = pytest.importorskip("dask.distributed")
+    port = 20000 + (os.getpid() * 11 + 3000) % 20000
+    c = parse_campaign(f'duration = "1"\nseeds = [0, 1]\nfaults = ["none"]\nport_base = {port}\n')
+    with distributed.LocalCluster(
+        n_workers=1,
+        threads_per_worker=2,
+        processes=False,
+        protocol="tcp",
+        host="127.0.0.1",
+        dashboard_address=None,
+    ) as cluster:
+        rows = run_campaign(c, str(tmp_path / "out"), address=cluster.scheduler_address)
+    assert [r["seed"] for r in rows] == [0, 1]
+    assert all(r["error"] == "" and r["sim_time_s"] == 1.0 for r in rows), rows
+    with open(tmp_path / "out" / "results.csv") as f:
+        assert [g["seed"] for g in csv.DictReader(f)] == ["0", "1"]
 
 
 def test_results_table_and_plot_are_written(tmp_path):
