@@ -16,6 +16,7 @@ Deterministic for a given clock: tests drive a fake clock.
 
 from __future__ import annotations
 
+import collections
 import heapq
 import math
 import time
@@ -260,6 +261,7 @@ class LockstepWireBus(can.BusABC):
         self._t0 = 0.0
         self._sensors_at = 0.0
         self._peer_end = 0.0
+        self._pending: collections.deque[can.Message] = collections.deque()
         self.frames_late = 0
         self.late_by_id: dict[str, int] = {}
         self.late_first: list[dict] = []
@@ -282,6 +284,11 @@ class LockstepWireBus(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if msg.arbitration_id == self._sync_id:
+            # A new cycle: what the other nodes sent in the last one is on the wire in it, even
+            # if the robot has not read it yet (a heartbeat after the command it waited for).
+            while (m := self.inner.recv(timeout=0.0)) is not None:
+                if m.arbitration_id in self._own or not self._model_peer(m):
+                    self._pending.append(m)
             ev = self._sync_rx.feed(msg)
             if ev is not None:
                 self._t0 = ev.cycle * self.cycle_s
@@ -290,37 +297,42 @@ class LockstepWireBus(can.BusABC):
         self.wire.enqueue(msg, self._robot_sink)
         self.inner.send(msg, timeout)
 
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        msg = self.inner.recv(timeout=timeout)
-        if msg is None or msg.arbitration_id in self._own:  # own frames echoed by the transport
-            return msg, False
-        # Another node's frame: it can go on the wire once this cycle's sensors have arrived.
+    def _model_peer(self, msg: can.Message) -> bool:
+        """Put another node's frame on the wire model; True if it ends after its deadline."""
+        # It can go on the wire once this cycle's sensors have arrived, plus the peer's compute.
         while self.wire.pending and self._sensors_at < self._t0:
             nxt = self.wire.next_delivery_s()
             if nxt is None:
                 break
             self._now = max(self._now, nxt)
             self.wire.advance(self._now)
-        self._now = max(self._now, max(self._sensors_at, self._t0) + self.peer_latency_s)
+        self._now = max(self._sensors_at, self._t0) + self.peer_latency_s
         self._peer_end = math.nan
         self.wire.enqueue(msg, self._peer_sink)
         while math.isnan(self._peer_end):
-            nxt = self.wire.next_delivery_s()
-            self._now = max(self._now, nxt)
+            self._now = max(self._now, self.wire.next_delivery_s())
             self.wire.advance(self._now)
         lat = self._peer_end - self._t0
         self.peer_frames += 1
         self.peer_latency_max_s = max(self.peer_latency_max_s, lat)
-        if lat > self.deadline_s + 1e-12:
-            self.frames_late += 1
-            key = f"0x{msg.arbitration_id:03X}"
-            self.late_by_id[key] = self.late_by_id.get(key, 0) + 1
-            if len(self.late_first) < 10:
-                self.late_first.append(
-                    {"cycle": round(self._t0 / self.cycle_s), "id": key, "latency_s": lat}
-                )
-            return None, False
-        return msg, False
+        if lat <= self.deadline_s + 1e-12:
+            return False
+        self.frames_late += 1
+        key = f"0x{msg.arbitration_id:03X}"
+        self.late_by_id[key] = self.late_by_id.get(key, 0) + 1
+        if len(self.late_first) < 10:
+            self.late_first.append(
+                {"cycle": round(self._t0 / self.cycle_s), "id": key, "latency_s": lat}
+            )
+        return True
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self._pending:
+            return self._pending.popleft(), False
+        msg = self.inner.recv(timeout=timeout)
+        if msg is None or msg.arbitration_id in self._own:  # own frames echoed by the transport
+            return msg, False
+        return (None if self._model_peer(msg) else msg), False
 
     def report(self) -> dict:
         """Wire statistics for run summaries (times in s)."""
