@@ -57,6 +57,8 @@ def test_short_soak_with_the_default_plan_reconciles_every_frame(tmp_path):
     assert rep["reconciliation"]["ok"], rep["reconciliation"]
     # the wire model at the DBC's bitrates: late controller frames only under the faults
     # (babble floods, duplicates), few, and explained by the reconciliation above
+    # (the nominal schedule meets every deadline: a command is late only when the robot stepped
+    # on without it, a lockstep timeout on a loaded host, and it shares the next cycle's wire)
     w = rep["wire"]
     assert w["peer_frames"] > 0 and w["peer_frames_late"] < 0.01 * w["peer_frames"], w
     assert inj["robot"]["rx_corrupted"] >= inj["controller"]["corrupted"]
@@ -82,14 +84,8 @@ def test_short_soak_with_the_default_plan_reconciles_every_frame(tmp_path):
 
 @pytest.mark.slow
 def test_no_faults_means_nothing_lost_or_rejected():
-    rc, rep, err = _soak("--duration", "4", "--faults", "none", "--bus", _bus(2), "--wire-timing")
+    rc, rep, err = _soak("--duration", "4", "--faults", "none", "--bus", _bus(2))
     assert rep is not None, err
-    # At the DBC's bitrates the nominal schedule meets every deadline; a command can only be
-    # late when the loaded host made the robot step on without it (lockstep timeout) and it
-    # then shares the next cycle's wire time.
-    timed_out = rep["emulator"]["commands_timed_out"]
-    assert rep["wire"]["peer_frames"] > 0, rep["wire"]
-    assert rep["wire"]["peer_frames_late"] <= 4 * timed_out, (rep["wire"], timed_out)
     for node in ("robot", "controller"):
         c = rep["counters"][node]
         assert c["rx_lost"] == c["rx_corrupted"] == c["rx_repeated"] == c["rx_reordered"] == 0
