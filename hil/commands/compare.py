@@ -139,9 +139,12 @@ def run(args) -> int:
         # heel, 68 mm from the toe), so it is searched both ways.
         cols = [(a, s) for a in axes for s in ((1.0, -1.0) if a == "pitch" else (1.0,))]
         bar = tqdm(
-            total=len(names) * len(cols), desc="static slopes", disable=args.json, leave=False
+            total=len(static_names) * len(cols),
+            desc="static slopes",
+            disable=args.json,
+            leave=False,
         )
-        for c in names:
+        for c in static_names:
             limits[c] = {}
             for axis, sign in cols:
                 bar.set_postfix_str(f"{c} {axis}{'+' if sign > 0 else '-'}")
