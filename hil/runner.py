@@ -242,6 +242,10 @@ def validate(cfg: RunConfig) -> None:
         check_wire_timing(cfg.wire_timing, realtime=bool(getattr(cfg, "realtime", False)))
     if cfg.pipeline and getattr(cfg, "realtime", False):
         raise UserError("--pipeline: lockstep only (in real time the bus sets the timing)")
+    if cfg.pipeline and cfg.wire_timing is not None:
+        # The wire model takes the other nodes' frames to answer the cycle they arrive in; a
+        # pipelined command answers the one before (measured: 19 % of frames counted late).
+        raise UserError("--pipeline and --wire-timing: give one of them (not modelled together)")
     if cfg.secoc_key is not None:  # SecOC
         from canlink.secoc import SecOCError, parse_key
 
