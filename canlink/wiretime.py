@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import can
 
 from canlink.busload import classic_frame_bits, fd_frame_bits
+from canlink.packets import SensorPacket
 
 
 class WireTimeError(ValueError):
@@ -276,7 +277,7 @@ class LockstepWireBus(can.BusABC):
 
     def _robot_delivered(self, msg: can.Message, end_s: float) -> None:
         ev = self._rx.feed(msg)
-        if ev is not None and type(ev).__name__ == "SensorPacket":
+        if isinstance(ev, SensorPacket):
             self._sensors_at = end_s
 
     def _peer_delivered(self, msg: can.Message, end_s: float) -> None:

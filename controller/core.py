@@ -192,14 +192,7 @@ class ControllerCore:
         """Run every compiled kernel once on throwaway state, so the first real cycle does not
         pay numba's compile (or cache load) time: seconds on a fresh checkout, during which a
         lockstep robot steps on without commands."""
-        law = ComProjectionLaw(
-            self.model,
-            list(self.cfg.bus_joints),
-            self.R_ramp_foot,
-            self.q_start_full,
-            self.cfg.law,
-            left_foot=self.cfg.left_foot,
-        )
+        law = self._new_law(self.q_start_full)
         law.reset(self.q_start_full)
         law.step(self.q_start_full, np.eye(3), self.cfg.dt_s, A0_rate=np.zeros((3, 3)))
         z2, z33 = np.zeros(2), np.zeros((3, 3))
@@ -262,16 +255,20 @@ class ControllerCore:
             self.A0_rate[:] = 0.0
         return self.A0, flags
 
-    def _start_law(self, cycle: int, q_meas: np.ndarray) -> None:
-        """(Re)start the law on the first valid cycle; ``self.q_full`` holds the measurement."""
-        self.law = ComProjectionLaw(
+    def _new_law(self, q_ref_full: np.ndarray) -> ComProjectionLaw:
+        """A law on the bus joints with ``q_ref_full`` (model order, rad) as posture reference."""
+        return ComProjectionLaw(
             self.model,
             list(self.cfg.bus_joints),
             self.R_ramp_foot,
-            self.q_full.copy(),
+            q_ref_full,
             self.cfg.law,
             left_foot=self.cfg.left_foot,
         )
+
+    def _start_law(self, cycle: int, q_meas: np.ndarray) -> None:
+        """(Re)start the law on the first valid cycle; ``self.q_full`` holds the measurement."""
+        self.law = self._new_law(self.q_full.copy())
         start = self.q_full.copy()
         self.joined = cycle >= self.cfg.join_after_cycles
         q_known = self.q_start_full[self.bus_idx]

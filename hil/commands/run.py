@@ -137,22 +137,23 @@ def add_wire_args(p) -> None:
 
 
 def wire_from_args(args) -> dict | None:
-    wire: dict = {}
-    if getattr(args, "wire_data_bitrate", None) is not None:
-        wire["data_bitrate"] = args.wire_data_bitrate
-    if getattr(args, "wire_latency_us", None) is not None:
-        wire["peer_latency_s"] = args.wire_latency_us * 1e-6
-    if wire or getattr(args, "wire_timing", False):
-        from hil.runner import check_wire_timing
+    """The RunConfig.wire_timing of --wire-*, checked in the flags' own units; None if off."""
+    from hil.runner import check_wire_timing
 
-        try:
-            check_wire_timing(wire, realtime=bool(getattr(args, "realtime", False)))
-        except UserError as exc:
-            msg = str(exc).replace("wire timing data_bitrate", "--wire-data-bitrate")
-            msg = msg.replace("wire timing peer_latency_s", "--wire-latency-us (in s)")
-            raise UserError(msg) from None
-        return wire
-    return None
+    wire: dict = {}
+    rate, lat_us = getattr(args, "wire_data_bitrate", None), getattr(args, "wire_latency_us", None)
+    if rate is not None:
+        if not 1e3 <= rate <= 1e8:
+            raise UserError(f"--wire-data-bitrate {rate:g}: accepted 1e3..1e8 bit/s")
+        wire["data_bitrate"] = rate
+    if lat_us is not None:
+        if not 0.0 <= lat_us < 1e6:
+            raise UserError(f"--wire-latency-us {lat_us:g}: accepted 0 <= us < 1e6")
+        wire["peer_latency_s"] = lat_us * 1e-6
+    if not (wire or getattr(args, "wire_timing", False)):
+        return None
+    check_wire_timing(wire, realtime=bool(getattr(args, "realtime", False)))
+    return wire
 
 
 def log_path_from_args(args, kind: str) -> str | None:
