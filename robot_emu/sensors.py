@@ -102,21 +102,35 @@ class AccelConfig:
 class FsrConfig:
     """Foot force sensors (4 per foot, calibrated to newtons), no negative values.
 
-    Positions in the foot frame are given as fore-aft offsets from the ankle (+55.5 mm, -27.5 mm)
-    and an inset from each sole edge (13 mm) [DER].
+    Positions in the foot frame are given as fore-aft offsets from the ankle and an inset from
+    each sole edge. Default: the four corners of the sole plate (ankle +68 / -40 mm, inset 0),
+    which is where the emulator's sole box touches the platform, so the CoP of the 8 forces is
+    the true CoP (docs/hoap3.md). The real HOAP-3 pads sit at +55.5 / -27.5 mm with a 13 mm
+    inset [DER]; with those, a foot whose own CoP leaves the sensor rectangle would need a
+    negative (pulling) sensor, which is clipped to 0 and biases that CoP.
     """
 
     noise_sigma_n: float = 0.05
     n_per_count: float = 0.01  # [EST] bus resolution
-    front_from_ankle_m: float = 0.0555
-    rear_from_ankle_m: float = -0.0275
-    edge_inset_m: float = 0.013
+    front_from_ankle_m: float = 0.068
+    rear_from_ankle_m: float = -0.040
+    edge_inset_m: float = 0.0
     saturation_counts: int = 65535  # unsigned 16 bit [EST]
 
     def __post_init__(self) -> None:
         _check_nonneg(self, "noise_sigma_n", "edge_inset_m")
         if not self.n_per_count > 0:
             raise ValueError(f"FsrConfig.n_per_count={self.n_per_count!r}: accepted > 0")
+        if not self.front_from_ankle_m > self.rear_from_ankle_m:
+            raise ValueError(
+                f"FsrConfig: front_from_ankle_m={self.front_from_ankle_m!r} must be > "
+                f"rear_from_ankle_m={self.rear_from_ankle_m!r}"
+            )
+        if not self.edge_inset_m < hoap3.SOLE_WIDTH_M / 2:
+            raise ValueError(
+                f"FsrConfig.edge_inset_m={self.edge_inset_m!r}: accepted 0 <= m < "
+                f"{hoap3.SOLE_WIDTH_M / 2} (half the sole width)"
+            )
 
 
 @dataclass(frozen=True)
@@ -251,7 +265,8 @@ class FootForceSensors:
     """8 FSRs: R foot (front-outer, front-inner, rear-outer, rear-inner), then L foot likewise.
 
     ``distribute`` turns contact points (foot frame) and normal forces into the 8 true sensor
-    forces; ``sample`` adds noise, clips at 0 and quantises.
+    forces; ``sample`` adds noise, clips at 0 and quantises. ``positions_m`` gives the sensor
+    positions (foot frame), from which the CoP of the forces is the true CoP of the contacts.
     """
 
     def __init__(self, config: FsrConfig, rng: np.random.Generator) -> None:
@@ -260,29 +275,37 @@ class FootForceSensors:
         # frame origin is 0.014 m forward of the ankle.
         self.front_m = config.front_from_ankle_m - 0.014
         self.rear_m = config.rear_from_ankle_m - 0.014
-        half = hoap3.SOLE_WIDTH_M / 2.0
         inner_edge, outer_edge = 0.0315, 0.0415  # ankle to sole edges; foot origin 5 mm out
         # lateral coordinate (foot y) of outer/inner rows; right foot outer = world -y = foot +y
         out_r = outer_edge - 0.005 - config.edge_inset_m
         in_r = -(inner_edge + 0.005 - config.edge_inset_m)
-        assert abs(out_r) < half and abs(in_r) < half
         self.lateral_m = {"R": (out_r, in_r), "L": (-out_r, -in_r)}  # (outer, inner)
         self._noise = _NormalStream(rng, 8)
 
+    def positions_m(self, side: str) -> np.ndarray:
+        """(4, 3) sensor positions of foot ``side`` ("R" or "L") in its foot frame (m), in
+        sensor order: front-outer, front-inner, rear-outer, rear-inner (on the sole, x = 0)."""
+        out_y, in_y = self.lateral_m[side]
+        f, r = self.front_m, self.rear_m
+        return np.array([[0.0, out_y, f], [0.0, in_y, f], [0.0, out_y, r], [0.0, in_y, r]])
+
     def distribute(self, side: str, points_foot_m, normal_n) -> list[float]:
-        """Bilinear split of contact normal forces onto the 4 sensors of one foot.
+        """Linear (bilinear, not clamped) split of contact normal forces onto the 4 sensors of
+        one foot: each point's force goes to the sensors with weights that sum to 1 and whose
+        centroid is the point, so the sum and the moments (the CoP) are preserved exactly.
 
         points_foot_m: k contact points (x, y, z) in the foot frame; normal_n: k forces, N >= 0.
-        Points outside the sensor rectangle are clamped to it, so the sum is preserved.
-        Returns 4 forces (N): front-outer, front-inner, rear-outer, rear-inner.
-        (Pure Python: k <= 4 points per foot, where numpy call overhead would dominate.)
+        A point outside the sensor rectangle gives some sensor a negative share (a pulling
+        sensor); ``sample`` clips the reading at 0. With the default positions (the sole
+        corners) every sole point is inside. Returns 4 forces (N): front-outer, front-inner,
+        rear-outer, rear-inner. (Pure Python: k <= 4 points per foot.)
         """
         out_y, in_y = self.lateral_m[side]
         rear, span_u, span_v = self.rear_m, self.front_m - self.rear_m, out_y - in_y
         fo = fi = ro = ri = 0.0
         for (_, y, z), f in zip(points_foot_m, normal_n, strict=True):
-            u = min(1.0, max(0.0, (z - rear) / span_u))
-            v = min(1.0, max(0.0, (y - in_y) / span_v))  # 1 = outer row
+            u = (z - rear) / span_u  # 1 = front row
+            v = (y - in_y) / span_v  # 1 = outer row
             fo += f * u * v
             fi += f * u * (1.0 - v)
             ro += f * (1.0 - u) * v

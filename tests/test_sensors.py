@@ -115,24 +115,54 @@ def test_accel_noise_offset_quantisation_and_saturation():
     assert offs.std() == pytest.approx(0.002 * G_MPS2, rel=0.1)
 
 
-def test_fsr_bilinear_distribution_preserves_force():
+def _moment_check(fsr, side, pts, f):
+    got = np.array(fsr.distribute(side, pts, f))
+    pos = fsr.positions_m(side)
+    assert got.sum() == pytest.approx(sum(f))
+    cop = np.array(f) @ np.array(pts)[:, 1:] / sum(f)  # (y, z) of the contacts' own CoP
+    np.testing.assert_allclose(got @ pos[:, 1:] / got.sum(), cop, rtol=0, atol=1e-12)
+    return got
+
+
+def test_fsr_linear_distribution_preserves_force_and_moment():
     fsr = FootForceSensors(FsrConfig(), rng())
     front, rear = fsr.front_m, fsr.rear_m
     out_y, in_y = fsr.lateral_m["R"]
-    assert front == pytest.approx(0.0555 - 0.014) and rear == pytest.approx(-0.0275 - 0.014)
-    assert out_y == pytest.approx(0.0365 - 0.013) and in_y == pytest.approx(-(0.0365 - 0.013))
+    # default: the sensors are the sole corners (where the sole box touches the platform)
+    half_l, half_w = hoap3.SOLE_LENGTH_M / 2, hoap3.SOLE_WIDTH_M / 2
+    assert front == pytest.approx(half_l) and rear == pytest.approx(-half_l)
+    assert out_y == pytest.approx(half_w) and in_y == pytest.approx(-half_w)
     assert fsr.lateral_m["L"] == (-out_y, -in_y)  # mirrored: the foot frames share axes
+    np.testing.assert_allclose(fsr.positions_m("R")[0], [0, out_y, front])
+    np.testing.assert_allclose(fsr.positions_m("L")[3], [0, -in_y, rear])
     # a point on a sensor loads only that sensor
     assert fsr.distribute("R", [(0, out_y, front)], [10.0]) == pytest.approx([10, 0, 0, 0])
     assert fsr.distribute("R", [(0, in_y, rear)], [10.0]) == pytest.approx([0, 0, 0, 10])
     assert fsr.distribute("L", [(0, -out_y, rear)], [10.0]) == pytest.approx([0, 0, 10, 0])
     mid = ((front + rear) / 2, (out_y + in_y) / 2)
     assert fsr.distribute("R", [(0, mid[1], mid[0])], [8.0]) == pytest.approx([2, 2, 2, 2])
-    # corners of the sole (outside the sensor rectangle) are clamped, the sum is kept
-    pts = [(0, 0.0365, 0.054), (0, -0.0365, -0.054), (0, 0.01, 0.02)]
-    f = [3.0, 4.0, 5.0]
-    got = fsr.distribute("R", pts, f)
-    assert sum(got) == pytest.approx(12.0) and min(got) >= 0
+    # any points on the sole: sum and CoP kept, no negative share
+    r = rng(3)
+    for side in ("R", "L"):
+        pts = [(0.0, r.uniform(-half_w, half_w), r.uniform(-half_l, half_l)) for _ in range(4)]
+        f = r.uniform(0.5, 20.0, 4).tolist()
+        assert min(_moment_check(fsr, side, pts, f)) >= 0
+
+
+def test_fsr_real_pad_positions_are_linear_not_clamped():
+    # The [DER] pad positions of the real robot: a sole corner lies outside the rectangle; the
+    # split is still exact in force and moment (one share goes negative, no clamping).
+    fsr = FootForceSensors(FsrConfig(front_from_ankle_m=0.0555, rear_from_ankle_m=-0.0275,
+                                     edge_inset_m=0.013), rng())  # fmt: skip
+    assert fsr.front_m == pytest.approx(0.0555 - 0.014)
+    assert fsr.lateral_m["R"][0] == pytest.approx(0.0365 - 0.013)
+    got = _moment_check(fsr, "R", [(0, 0.0365, 0.054), (0, -0.0365, -0.054), (0, 0.01, 0.02)],
+                        [3.0, 4.0, 5.0])  # fmt: skip
+    assert min(got) < 0
+    with pytest.raises(ValueError, match="rear_from_ankle_m"):
+        FsrConfig(front_from_ankle_m=-0.05)
+    with pytest.raises(ValueError, match="edge_inset_m"):
+        FsrConfig(edge_inset_m=0.05)
 
 
 def test_fsr_noise_and_no_negative_values():
