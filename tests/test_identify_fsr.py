@@ -27,8 +27,11 @@ def _pybullet_cop(w: World) -> tuple[np.ndarray, float]:
 
 @pytest.mark.parametrize(
     ("ramp", "lean"),
-    [("constant:roll=0,pitch=0", 0.0), ("constant:roll=6,pitch=-4", 0.0),
-     ("constant:roll=-3,pitch=5", 0.08)],  # fmt: skip
+    [
+        ("constant:roll=0,pitch=0", 0.0),
+        ("constant:roll=6,pitch=-4", 0.0),
+        ("constant:roll=-3,pitch=5", 0.08),
+    ],  # fmt: skip
 )
 def test_static_fsr_cop_is_the_com_projection(ramp, lean):
     w = World(WorldConfig(seed=3, ramp=ramp))
