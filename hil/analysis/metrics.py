@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hil.analysis.compat import polygon_xy
 from hil.analysis.reader import Block, LogReader
 from hil.analysis.scan import FieldSpec, dlc_busy, first_number
 from hil.metrics import SLOPE_WARMUP_S
@@ -310,7 +311,10 @@ class _Pass:
     # -- /truth -------------------------------------------------------------------------
     def truth_chunk(self, block: Block, start, end) -> None:
         f = _read(_TRUTH, block, start, end)
-        have = (f.has("stability_margin_m") | f.has("support_centre_xy_m[0]")).astype(float)
+        # contact cycles: fell is on each of them (format 2 leaves out a centre or margin that
+        # is not finite; format 1 wrote null)
+        have = (f.has("fell") | f.has("stability_margin_m") | f.has("support_centre_xy_m[0]"))
+        have = have.astype(float)
         cols = np.column_stack([f.icol("cycle"), f.f[:, 1:10], f.col("fell"), have])
         self.queue("/truth", cols, block, (start, end))
 
@@ -375,7 +379,7 @@ class _Pass:
             i -= len(cols)
         poly = m.get("support_polygon_xy_m")
         if poly is not None:
-            pol.append((float(t[hits[0]]), np.asarray(poly, dtype=float).reshape(-1, 2)))
+            pol.append((float(t[hits[0]]), polygon_xy(poly)))
             if len(pol) > 50:
                 self.an.polygons = pol[::2]
 

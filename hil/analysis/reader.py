@@ -178,9 +178,15 @@ class LogReader:
         yield from _prefetched(merged, PREFETCH) if prefetch else merged
 
     def decoded(self, topics=None) -> Iterator[tuple[str, int, dict]]:
-        """(topic, log_time_ns, JSON object) of JSON channels."""
+        """(topic, log_time_ns, JSON object) of JSON channels, in the current layout (a
+        format-1 log's messages are upgraded: hil/analysis/compat.py)."""
+        from hil.analysis.compat import CURRENT, log_format, upgrade
+
         for topic, t, _, data in self.messages(topics):
-            yield topic, t, json.loads(data)
+            m = json.loads(data)
+            if log_format(self.metadata) != CURRENT:
+                m = upgrade(topic, m)
+            yield topic, t, m
 
     # -- one file -----------------------------------------------------------------------
     def _file(self, path: str, want, index: bool) -> Iterator:

@@ -160,6 +160,7 @@ class _ParquetSink:
 
 
 def _tables(reader, out_dir: Path, fmt: str) -> list[str]:
+    from hil.analysis.compat import CURRENT, log_format, upgrade
     from hil.analysis.metrics import _contract
     from hil.recording.encode import FrameDecoder
 
@@ -169,6 +170,8 @@ def _tables(reader, out_dir: Path, fmt: str) -> list[str]:
         if topic not in TABLE_TOPICS and topic != "/can/frames":
             continue
         data = json.loads(raw)
+        if log_format(reader.metadata) != CURRENT:  # same columns for old and new logs
+            data = upgrade(topic, data)
         if topic in TABLE_TOPICS:
             row = {"log_time_ns": t_ns, **flatten(data)}
             if topic == "/controller" and "t_wall_ns" not in row:

@@ -104,6 +104,10 @@ class _LogBus:
         pass
 
 
+#: Cycles of frames held until their truth is read (a chunk of <= 4 MiB holds ~2500 cycles).
+PENDING_CYCLES = 20_000
+
+
 def _robot_frames(reader, contract, truth: dict, oracle: bool):
     """Logged ROBOT frames as python-can Messages; with `oracle`, truth[cycle] is filled
     before the frames of that cycle are handed out."""
@@ -130,9 +134,9 @@ def _robot_frames(reader, contract, truth: dict, oracle: bool):
             for f in m["frames"]
             if senders.get(f["id"]) == "ROBOT"
         ]
-        if oracle:
+        if oracle:  # a chunk holds its /can/frames before its /truth (grouped by channel)
             pending.append((m["cycle"], msgs))
-            while len(pending) > 64:
+            while len(pending) > PENDING_CYCLES:
                 yield from pending.popleft()[1]
         else:
             yield from msgs

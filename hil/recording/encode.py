@@ -2,8 +2,9 @@
 
 Runs in the recorder process. Floats are rounded to 6 decimals (1 um, 1 urad); decoded signals
 to the fewest decimals that keep each raw value distinct (raw = round(value / scale)).
-Non-finite values become null, so every message is strict JSON. Wall times are kept to the
-microsecond. Nothing derivable from another channel is written twice at 1 kHz (commands and
+A value that is not finite is left out (its field is absent: the apps' JSON-schema subset
+has one type per field, so no nulls), so every message is strict JSON. Wall times are kept to
+the microsecond. Nothing derivable from another channel is written twice at 1 kHz (commands and
 encoder readings are in /can/signals).
 """
 
@@ -26,15 +27,37 @@ LOG_INFO, LOG_WARNING, LOG_ERROR, LOG_FATAL = 2, 3, 4, 5
 
 
 def fl(x) -> float | None:
+    """x rounded to DECIMALS; None (the field is left out) if not finite."""
     x = float(x)
     return round(x, DECIMALS) if math.isfinite(x) else None
 
 
-def fa(a) -> list:
-    a = np.round(np.asarray(a, dtype=float), DECIMALS)
-    if np.isfinite(a).all():
-        return a.tolist()
-    return [None if not math.isfinite(v) else v for v in a.ravel().tolist()]
+def fa(a, decimals: int = DECIMALS) -> list | None:
+    """A flat list rounded to `decimals`; None (the field is left out) if any value is not
+    finite (an array of numbers has one item type: no nulls in it)."""
+    a = np.round(np.asarray(a, dtype=float).ravel(), decimals)
+    return a.tolist() if np.isfinite(a).all() else None
+
+
+def _clean(obj):
+    """obj without None values and non-finite floats in its objects, and without the arrays
+    holding one: a missing value is an absent field (docs/logging.md)."""
+    if isinstance(obj, dict):
+        out = {}
+        for k, v in obj.items():
+            v = _clean(v)
+            if v is not _GONE:
+                out[k] = v
+        return out
+    if isinstance(obj, list):
+        items = [_clean(v) for v in obj]
+        return _GONE if any(v is _GONE for v in items) else items
+    if obj is None or (isinstance(obj, float) and not math.isfinite(obj)):
+        return _GONE
+    return obj
+
+
+_GONE = object()
 
 
 #: Decoded signals are written for one bus cycle in this many (50 Hz at 1 kHz): they repeat
@@ -129,12 +152,8 @@ SKIPPED: dict = {}
 
 
 def _json(obj) -> bytes:
-    """Compact JSON; non-finite floats become null (strict JSON for every reader)."""
-    text = json.dumps(obj, separators=(",", ":"))
-    if "NaN" in text or "Infinity" in text:
-        text = text.replace("-Infinity", "null").replace("Infinity", "null")
-        text = text.replace("NaN", "null")
-    return text.encode()
+    """Compact strict JSON; fields without a finite value are left out (see _clean)."""
+    return json.dumps(_clean(obj), separators=(",", ":"), allow_nan=False).encode()
 
 
 def _r6(*vals) -> list:
@@ -151,13 +170,8 @@ def _r6(*vals) -> list:
     return out
 
 
-def _n(x: float) -> str:
-    """A float as JSON (its repr, like json.dumps), null if not finite."""
-    r = repr(x)
-    return "null" if r in _NOT_FINITE else r
-
-
-_NOT_FINITE = ("nan", "inf", "-inf")
+def _finite(vals) -> bool:
+    return all(v - v == 0.0 for v in vals)
 
 
 class Encoder:
@@ -277,61 +291,67 @@ class Encoder:
         )
         com = np.asarray(com, dtype=float)
         v = _r6(t_s, roll, pitch, droll, dpitch, com[0], com[1], com[2], slip)
-        n = [_n(x) for x in v]
-        # the 1 kHz part as an f-string (json.dumps of the same dict gives the same bytes)
-        text = (
-            f'{{"cycle":{k},"t_s":{n[0]},"ramp_roll_rad":{n[1]},"ramp_pitch_rad":{n[2]},'
-            f'"ramp_roll_rate_radps":{n[3]},"ramp_pitch_rate_radps":{n[4]},'
-            f'"com_world_m":[{n[5]},{n[6]},{n[7]}],"foot_slip_m":{n[8]}'
-        )
+        truth = {
+            "cycle": k,
+            "t_s": v[0],
+            "ramp_roll_rad": v[1],
+            "ramp_pitch_rad": v[2],
+            "ramp_roll_rate_radps": v[3],
+            "ramp_pitch_rate_radps": v[4],
+            "com_world_m": v[5:8],
+            "foot_slip_m": v[8],
+        }
+        if _finite(v):
+            # the 1 kHz part as an f-string (json.dumps of `truth` gives the same bytes)
+            n = [repr(x) for x in v]
+            text = (
+                f'{{"cycle":{k},"t_s":{n[0]},"ramp_roll_rad":{n[1]},"ramp_pitch_rad":{n[2]},'
+                f'"ramp_roll_rate_radps":{n[3]},"ramp_pitch_rate_radps":{n[4]},'
+                f'"com_world_m":[{n[5]},{n[6]},{n[7]}],"foot_slip_m":{n[8]}'
+            )
+        else:
+            text = _json(truth).decode()[:-1]
         fell = False
-        truth = None
+        poly = None
         if c is not None:
-            truth = {
-                "cycle": k,
-                "t_s": v[0],
-                "ramp_roll_rad": v[1],
-                "ramp_pitch_rad": v[2],
-                "ramp_roll_rate_radps": v[3],
-                "ramp_pitch_rate_radps": v[4],
-                "com_world_m": v[5:8],
-                "foot_slip_m": v[8],
-            }
             corners, margin, poly, contact, fell, fell_reason, base_p, base_q, q = c
             corners = np.asarray(corners, dtype=float).reshape(-1, 2)
             centre = corners.mean(axis=0) if len(corners) else np.full(2, np.nan)
-            truth.update(
-                support_centre_xy_m=fa(centre),
-                stability_margin_m=fl(margin),
-                foot_contact=[bool(x) for x in contact],
-                fell=bool(fell),
-                fell_reason=fell_reason,
-                base_pos_m=fa(base_p),
-                base_quat_xyzw=fa(base_q),
-                q_rad=fa(q),
-                support_polygon_xy_m=np.round(np.asarray(poly, float), 5).tolist(),
-            )
-            extra = {key: truth[key] for key in _CONTACT_KEYS}
+            poly = np.round(np.asarray(poly, float).reshape(-1, 2), 5)
+            extra = {
+                "support_centre_xy_m": fa(centre),
+                "stability_margin_m": fl(margin),
+                "foot_contact": [bool(x) for x in contact],
+                "fell": bool(fell),
+                "fell_reason": fell_reason,
+                "base_pos_m": fa(base_p),
+                "base_quat_xyzw": fa(base_q),
+                "q_rad": fa(q),
+                "support_polygon_xy_m": [{"x": x, "y": y} for x, y in poly.tolist()],
+            }
             text += "," + _json(extra).decode()[1:-1]
+            truth.update(extra)
         t_wall -= t_wall % 1000
         self.w.write_raw("/truth", t, (text + "}").encode(), t_wall)
         self.counts["truth"] += 1
         if c is not None and self.scene is not None and k % self.scene_every == 0:
             cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
             n = np.array([sp, -sr * cp, cr * cp])  # A0[:, 2], A0 = Rx(roll) @ Ry(pitch)
-            truth["com_proj_world_m"] = [com[0], com[1], -(n[0] * com[0] + n[1] * com[1]) / n[2]]
-            tf, scene = self.scene.build(t, truth)
-            self.w.write("/tf", t, tf, t_wall)
-            self.w.write("/scene", t, scene, t_wall)
+            st = dict(truth, support_polygon_xy_m=poly, base_pos_m=base_p, base_quat_xyzw=base_q,
+                      q_rad=q, com_world_m=com)  # fmt: skip
+            st["com_proj_world_m"] = [com[0], com[1], -(n[0] * com[0] + n[1] * com[1]) / n[2]]
+            tf, scene = self.scene.build(t, st)
+            self.w.write_raw("/tf", t, _json(tf), t_wall)
+            self.w.write_raw("/scene", t, _json(scene), t_wall)
         cur = (dmiss, timeouts, late, clamped, rejected_cmd, frames_rej, frames_lost, hold)
         prev = self._emu_prev
         state = (cur, bool(cmd_ok))
         if state != self._emu_state or k % EMULATOR_EVERY == 0:
             # sparse: on any change, else every EMULATOR_EVERY cycles (hold the last value)
-            self.w.write(
+            self.w.write_raw(
                 "/emulator",
                 t,
-                {
+                _json({
                     "cycle": k,
                     "t_s": fl(t_s),
                     "t_wall_ns": t_wall,
@@ -344,9 +364,9 @@ class Encoder:
                     "commands_rejected": rejected_cmd,
                     "frames_rejected": frames_rej,
                     "frames_lost": frames_lost,
-                },
+                }),
                 t_wall,
-            )
+            )  # fmt: skip
         self._emu_state = state
         if prev is not None:
             labels = (
@@ -374,14 +394,25 @@ class Encoder:
         t_wall -= t_wall % 1000
         tx, ty = target
         cx, cy = com
-        n = [_n(x) for x in _r6(roll, pitch, tx, ty, cx, cy, tx - cx, ty - cy)]
-        # the wall time is the message's publish_time (not repeated in the JSON)
-        text = (
-            f'{{"cycle":{k},"compute_us":{_n(round(float(cus), 1))},"state":{int(state)},'
-            f'"flags":{int(flags)},"roll_est_rad":{n[0]},"pitch_est_rad":{n[1]},'
-            f'"target_xy_m":[{n[2]},{n[3]}],"com_xy_m":[{n[4]},{n[5]}],'
-            f'"error_xy_m":[{n[6]},{n[7]}],"frames_rejected":{int(rej)},"frames_lost":{int(lost)}}}'
-        )
+        v = _r6(roll, pitch, tx, ty, cx, cy, tx - cx, ty - cy)
+        cus = round(float(cus), 1)
+        if _finite(v) and cus - cus == 0.0:
+            n = [repr(x) for x in v]
+            # the wall time is the message's publish_time (not repeated in the JSON)
+            text = (
+                f'{{"cycle":{k},"compute_us":{cus!r},"state":{int(state)},'
+                f'"flags":{int(flags)},"roll_est_rad":{n[0]},"pitch_est_rad":{n[1]},'
+                f'"target_xy_m":[{n[2]},{n[3]}],"com_xy_m":[{n[4]},{n[5]}],'
+                f'"error_xy_m":[{n[6]},{n[7]}],"frames_rejected":{int(rej)},'
+                f'"frames_lost":{int(lost)}}}'
+            )
+        else:  # same layout, the fields without a finite value left out
+            text = _json(
+                {"cycle": k, "compute_us": cus, "state": int(state), "flags": int(flags),
+                 "roll_est_rad": v[0], "pitch_est_rad": v[1], "target_xy_m": v[2:4],
+                 "com_xy_m": v[4:6], "error_xy_m": v[6:8], "frames_rejected": int(rej),
+                 "frames_lost": int(lost)}
+            ).decode()  # fmt: skip
         self.w.write_raw("/controller", t, text.encode(), t_wall)
         self.counts["controller"] += 1
         if e is not None:
@@ -402,9 +433,10 @@ class Encoder:
             }
             if k % P_EVERY == 0:  # the named fields above are the state's parts, every cycle
                 msg["x"] = fa(x)
-                P = np.asarray(P, dtype=float)
+                P = np.asarray(P, dtype=float).ravel()
                 n = math.isqrt(P.size)
-                msg["P"] = P.reshape(n, n).round(10).tolist()
+                msg["P"] = fa(P, 10)  # row-major, no array of arrays
+                msg["P_shape"] = [n, n]
             self.w.write_raw("/estimator", t, _json(msg), t_wall)
         pstate, pflags = self._ctrl_prev
         new = flags & ~pflags

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 import sesc
+from hil.recording.schemas import SCENE_PRIMITIVES
 
 ROOT = "WAIST"
 _GREY = {"r": 0.6, "g": 0.6, "b": 0.65, "a": 1.0}
@@ -68,6 +69,25 @@ def _time(ns: int) -> dict:
 
 
 _IDENT = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _q((0, 0, 0, 1))}
+_FOREVER = {"sec": 0, "nsec": 0}  # lifetime 0: until replaced
+
+
+def _entity(ts: dict, frame_id: str, eid: str, frame_locked: bool = False, **prims) -> dict:
+    """A foxglove.SceneEntity with every field the official schema requires (the primitive
+    arrays not given are empty)."""
+    out = {"timestamp": ts, "frame_id": frame_id, "id": eid, "lifetime": _FOREVER,
+           "frame_locked": frame_locked, "metadata": []}  # fmt: skip
+    for k in SCENE_PRIMITIVES:
+        out[k] = prims.pop(k, [])
+    if prims:
+        raise KeyError(f"not a SceneEntity primitive: {sorted(prims)}")
+    return out
+
+
+def _line(kind: int, thickness: float, points: list, color: dict) -> dict:
+    """A foxglove.LinePrimitive (0 strip, 1 loop, 2 list) of one colour, in its entity's frame."""
+    return {"type": kind, "pose": _IDENT, "thickness": thickness, "scale_invariant": False,
+            "points": points, "color": color, "colors": [], "indices": []}  # fmt: skip
 
 
 class SceneBuilder:
@@ -150,98 +170,22 @@ class SceneBuilder:
         com = np.asarray(truth["com_world_m"], dtype=float)
         proj = np.asarray(truth["com_proj_world_m"], dtype=float)
         s = self.size
+        small = {"orientation": _IDENT["orientation"]}
         entities = [
-            {
-                "timestamp": ts,
-                "frame_id": "ramp",
-                "id": "ramp",
-                "frame_locked": True,
-                "cubes": [
-                    {
-                        "pose": {
-                            "position": _v((0, 0, -s[2] / 2)),
-                            "orientation": _IDENT["orientation"],
-                        },
-                        "size": _v(s),
-                        "color": _RAMP,
-                    }
-                ],
-            },
-            {
-                "timestamp": ts,
-                "frame_id": "world",
-                "id": "robot",
-                "lines": [
-                    {
-                        "type": 2,
-                        "pose": _IDENT,
-                        "thickness": 0.008,
-                        "scale_invariant": False,
-                        "points": bones,
-                        "color": _GREY,
-                    }
-                ],
-            },
-            {
-                "timestamp": ts,
-                "frame_id": "world",
-                "id": "sesc",
-                "lines": [
-                    {
-                        "type": 0,
-                        "pose": _IDENT,
-                        "thickness": 0.005,
-                        "scale_invariant": False,
-                        "points": [
-                            dict(zip("xyz", p, strict=True)) for p in np.round(chain_w, 4).tolist()
-                        ],
-                        "color": _PURPLE,
-                    }
-                ],
-            },
-            {
-                "timestamp": ts,
-                "frame_id": "world",
-                "id": "com",
-                "spheres": [
-                    {
-                        "pose": {"position": _v(com), "orientation": _IDENT["orientation"]},
-                        "size": _v((0.03, 0.03, 0.03)),
-                        "color": _RED,
-                    },
-                    {
-                        "pose": {"position": _v(proj), "orientation": _IDENT["orientation"]},
-                        "size": _v((0.02, 0.02, 0.02)),
-                        "color": _RED,
-                    },
-                ],  # fmt: skip
-                "lines": [
-                    {
-                        "type": 0,
-                        "pose": _IDENT,
-                        "thickness": 0.002,
-                        "scale_invariant": False,
-                        "points": [_v(com), _v(proj)],
-                        "color": _RED,
-                    }
-                ],
-            },
-            {
-                "timestamp": ts,
-                "frame_id": "world",
-                "id": "support_polygon",
-                "lines": [
-                    {
-                        "type": 1,
-                        "pose": _IDENT,
-                        "thickness": 0.004,
-                        "scale_invariant": False,
-                        "points": poly_pts,
-                        "color": _GREEN,
-                    }
-                ]
-                if poly_pts
-                else [],
-            },
-        ]
+            _entity(ts, "ramp", "ramp", frame_locked=True, cubes=[
+                {"pose": {"position": _v((0, 0, -s[2] / 2)), **small}, "size": _v(s),
+                 "color": _RAMP}]),
+            _entity(ts, "world", "robot", lines=[_line(2, 0.008, bones, _GREY)]),
+            _entity(ts, "world", "sesc", lines=[_line(0, 0.005, [
+                dict(zip("xyz", p, strict=True)) for p in np.round(chain_w, 4).tolist()],
+                _PURPLE)]),
+            _entity(ts, "world", "com", spheres=[
+                {"pose": {"position": _v(com), **small}, "size": _v((0.03, 0.03, 0.03)),
+                 "color": _RED},
+                {"pose": {"position": _v(proj), **small}, "size": _v((0.02, 0.02, 0.02)),
+                 "color": _RED}],
+                lines=[_line(0, 0.002, [_v(com), _v(proj)], _RED)]),
+            _entity(ts, "world", "support_polygon",
+                    lines=[_line(1, 0.004, poly_pts, _GREEN)] if poly_pts else []),
+        ]  # fmt: skip
         return {"transforms": tfs}, {"deletions": [], "entities": entities}

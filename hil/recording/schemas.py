@@ -1,17 +1,20 @@
 """JSON schemas of every channel (jsonschema encoding, JSON messages).
 
-Foxglove well-known schemas (``foxglove.FrameTransforms``, ``foxglove.SceneUpdate``,
-``foxglove.Log``) keep Foxglove's names and field layout, so its 3D and Log panels read them
-with no custom code; the schemas below list the fields this recorder writes. ``hil.*`` schemas
-are this project's own, documented in docs/logging.md. Units are SI and named in each field.
+Foxglove well-known messages (``foxglove.FrameTransforms``, ``foxglove.SceneUpdate``,
+``foxglove.Log``) use the official schemas unchanged (foxglove_schemas.json) and carry every
+field they require, so the 3D and Log panels of Foxglove and Lichtblick read them. ``hil.*``
+schemas are this project's own, documented in docs/logging.md, in the subset of JSON Schema
+those apps parse (their ``parseJsonSchema``): exactly one ``type`` per field (a value that is
+not finite is an absent field, never a null) and no array of arrays (a matrix is flat with its
+shape beside it; a polygon is an array of ``{x, y}`` objects). Units are SI, named in fields.
 """
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
-NUM = {"type": ["number", "null"]}  # null: not finite (NaN), or not defined
-FNUM = {"type": "number"}  # Foxglove schemas: numbers only
+NUM = {"type": "number"}  # a value that is not finite is left out (the field is absent)
 INT = {"type": "integer"}
 BOOL = {"type": "boolean"}
 STR = {"type": "string"}
@@ -40,93 +43,22 @@ def _d(schema: dict, desc: str) -> dict:
     return {**schema, "description": desc}
 
 
-TIME = _obj(
-    {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}},
-    title="time",
-)
-VEC3 = _obj({"x": FNUM, "y": FNUM, "z": FNUM}, title="foxglove.Vector3")
-QUAT = _obj({"x": FNUM, "y": FNUM, "z": FNUM, "w": FNUM}, title="foxglove.Quaternion")
-POSE = _obj({"position": VEC3, "orientation": QUAT}, title="foxglove.Pose")
-COLOR = _obj({"r": FNUM, "g": FNUM, "b": FNUM, "a": FNUM}, title="foxglove.Color")
-POINT3 = _obj({"x": FNUM, "y": FNUM, "z": FNUM}, title="foxglove.Point3")
+def _foxglove() -> dict[str, dict]:
+    """The official JSON schemas of the Foxglove messages we write (hil/recording/
+    foxglove_schemas.json: @foxglove/schemas 2.1.0, copied unchanged)."""
+    text = (Path(__file__).with_name("foxglove_schemas.json")).read_text()
+    return json.loads(text)["schemas"]
 
-FRAME_TRANSFORMS = _obj(
-    {
-        "transforms": _arr(
-            _obj(
-                {
-                    "timestamp": TIME,
-                    "parent_frame_id": STR,
-                    "child_frame_id": STR,
-                    "translation": VEC3,
-                    "rotation": QUAT,
-                },
-                title="foxglove.FrameTransform",
-            )
-        )
-    },
-    title="foxglove.FrameTransforms",
-    desc="world -> ramp, world -> WAIST, then parent body -> body for every robot body (m)",
-)
 
-_PRIM = {
-    "cubes": _obj({"pose": POSE, "size": VEC3, "color": COLOR}, title="foxglove.CubePrimitive"),
-    "spheres": _obj({"pose": POSE, "size": VEC3, "color": COLOR}, title="foxglove.SpherePrimitive"),
-    "lines": _obj(
-        {
-            "type": _d({"type": "integer", "enum": [0, 1, 2]}, "0 strip, 1 loop, 2 list"),
-            "pose": POSE,
-            "thickness": FNUM,
-            "scale_invariant": BOOL,
-            "points": _arr(POINT3),
-            "color": COLOR,
-            "colors": _arr(COLOR),
-            "indices": _arr(INT),
-        },
-        title="foxglove.LinePrimitive",
-    ),
-}
-
-SCENE_UPDATE = _obj(
-    {
-        "deletions": _arr(
-            _obj({"timestamp": TIME, "type": INT, "id": STR}, title="foxglove.SceneEntityDeletion")
-        ),
-        "entities": _arr(
-            _obj(
-                {
-                    "timestamp": TIME,
-                    "frame_id": STR,
-                    "id": STR,
-                    "lifetime": TIME,
-                    "frame_locked": BOOL,
-                    "metadata": _arr(_obj({"key": STR, "value": STR})),
-                    **{k: _arr(v) for k, v in _PRIM.items()},
-                },
-                required=("timestamp", "frame_id", "id"),
-                title="foxglove.SceneEntity",
-            )
-        ),
-    },
-    title="foxglove.SceneUpdate",
-    desc="Ramp, robot links, CoM, its projection, the SESC chain and the support polygon",
-)
-
-LOG = _obj(
-    {
-        "timestamp": TIME,
-        "level": _d(
-            {"type": "integer", "enum": [0, 1, 2, 3, 4, 5]},
-            "0 unknown, 1 debug, 2 info, 3 warning, 4 error, 5 fatal",
-        ),
-        "message": STR,
-        "name": _d(STR, "node: emulator, controller, recorder, bus"),
-        "file": STR,
-        "line": {"type": "integer", "minimum": 0},
-    },
-    required=("timestamp", "level", "message", "name"),
-    title="foxglove.Log",
-    desc="Events: faults, falls, deadline misses, timeouts, rejected and lost frames",
+_FOX = _foxglove()
+FRAME_TRANSFORMS = _FOX["foxglove.FrameTransforms"]
+SCENE_UPDATE = _FOX["foxglove.SceneUpdate"]
+LOG = _FOX["foxglove.Log"]
+#: Primitive arrays every foxglove.SceneEntity carries (all required by the official schema).
+SCENE_PRIMITIVES = tuple(
+    k
+    for k, v in SCENE_UPDATE["properties"]["entities"]["items"]["properties"].items()
+    if v.get("type") == "array" and k != "metadata"
 )
 
 CAN_FRAME = _obj(
@@ -168,7 +100,9 @@ GROUND_TRUTH = _obj(
         "support_centre_xy_m": _arr(NUM, 2, "mean of the sole corners in contact, world XY"),
         "stability_margin_m": _d(NUM, "signed distance to the support polygon edge (<0 out)"),
         "support_polygon_xy_m": _arr(
-            _arr(NUM, 2), None, "CCW hull of the soles, world XY (scene cycles, contact changes)"
+            _obj({"x": NUM, "y": NUM}, title="hil.PointXY"),
+            None,
+            "CCW hull of the soles, world XY (m), one {x, y} per vertex (contact cycles)",
         ),
         "base_pos_m": _arr(NUM, 3, "WAIST frame position, world"),
         "base_quat_xyzw": _arr(NUM, 4, "WAIST frame orientation, world"),
@@ -178,21 +112,15 @@ GROUND_TRUTH = _obj(
         "fell": BOOL,
         "fell_reason": STR,
     },
-    required=(
-        "cycle",
-        "t_s",
-        "ramp_roll_rad",
-        "ramp_pitch_rad",
-        "ramp_roll_rate_radps",
-        "ramp_pitch_rate_radps",
-        "com_world_m",
-        "foot_slip_m",
-    ),
+    required=("cycle",),
     title="hil.GroundTruth",
     desc="Simulator ground truth of one cycle (never on the robot's bus). Contact-derived "
     "fields, base pose and q_rad are present every 10th cycle (the emulator's trace rate)",
 )
 
+EMU_FIELDS = ("cycle", "t_s", "t_wall_ns", "command_ok", "servo_hold", "deadline_misses",
+              "commands_timed_out", "commands_late", "commands_clamped", "commands_rejected",
+              "frames_rejected", "frames_lost")  # fmt: skip
 EMULATOR = _obj(
     {
         "cycle": INT,
@@ -208,6 +136,7 @@ EMULATOR = _obj(
         "frames_rejected": _d(INT, "running total at the robot's receiver"),
         "frames_lost": _d(INT, "running total at the robot's receiver (E2E counter gaps)"),
     },
+    required=tuple(k for k in EMU_FIELDS if k != "t_s"),
     title="hil.EmulatorCycle",
     desc="The robot node's counters: written when any value changes, else every 100 cycles",
 )
@@ -226,6 +155,7 @@ CONTROLLER = _obj(
         "frames_rejected": _d(INT, "running total at the controller's receiver"),
         "frames_lost": _d(INT, "running total at the controller's receiver"),
     },
+    required=("cycle", "state", "flags", "frames_rejected", "frames_lost"),
     title="hil.ControllerCycle",
     desc="Controller internals of one cycle (its wall time is the message's publish_time)",
 )
@@ -244,27 +174,14 @@ ESTIMATOR = _obj(
         "accel_gated": BOOL,
         "stale": BOOL,
         "x": _arr(NUM, None, "Kalman state vector (estimator/slope_kf.py), every 10th cycle"),
-        "P": _arr(_arr(NUM), None, "Kalman covariance N x N (every 10th cycle)"),
+        "P": _arr(NUM, None, "Kalman covariance, row-major, P_shape[0] x P_shape[1] (every 10th)"),
+        "P_shape": _arr(INT, 2, "rows, columns of P"),
     },
-    required=("cycle", "roll_rad", "pitch_rad", "roll_std_rad", "pitch_std_rad", "healthy"),
+    required=("cycle", "healthy"),
     title="hil.SlopeEstimate",
     desc="Slope Kalman filter output, state and covariance",
 )
 
-
-def _optional(schema: dict) -> dict:
-    """Foxglove's schemas require no field (readers default what is absent): drop 'required'."""
-    out = {k: v for k, v in schema.items() if k != "required"}
-    if "properties" in out:
-        out["properties"] = {k: _optional(v) for k, v in out["properties"].items()}
-    if isinstance(out.get("items"), dict):
-        out["items"] = _optional(out["items"])
-    return out
-
-
-FRAME_TRANSFORMS = _optional(FRAME_TRANSFORMS)
-SCENE_UPDATE = _optional(SCENE_UPDATE)
-LOG = _optional(LOG)
 
 SCHEMAS: dict[str, dict] = {
     "foxglove.FrameTransforms": FRAME_TRANSFORMS,
@@ -307,6 +224,11 @@ def signals_schema(db, profile: str) -> tuple[str, dict]:
     return name, _obj(
         props, required=("cycle",), title=name, desc="Decoded signals of one bus cycle (DBC)"
     )
+
+
+#: Version of the log layout, in the `format` metadata record. 1: the first recorder (nulls,
+#: arrays of arrays, no message indexes); 2: the layout the Foxglove/Lichtblick apps read.
+FORMAT_VERSION = 2
 
 
 def encode(schema: dict) -> bytes:

@@ -1,8 +1,12 @@
 """MCAP writer with crash safety, rollover and disk checks.
 
-Chunked (zstd), indexed (chunk, attachment and metadata indexes; no per-message index, which
-would add 16 uncompressed bytes per message). A chunk is closed when it reaches `chunk_bytes`
-or when `flush_s` of wall time passed since the last one, so a SIGKILL loses at most the open
+Chunked (zstd) and fully indexed: a Message Index record per channel after each chunk (16
+uncompressed bytes per message; the indexed readers of Foxglove and Lichtblick, @mcap/core's
+McapIndexedReader, refuse a chunk without them), chunk, attachment and metadata indexes. Inside a chunk the messages are grouped by
+channel (each channel's in log-time order; the message indexes give the readers log-time
+order across channels): the channels then compress apart, 5 % smaller than interleaved. A
+chunk is closed when it reaches `chunk_bytes` or when `flush_s` of wall time passed since the
+last one, so a SIGKILL loses at most the open
 chunk: <= flush_s of wall time (1 s by default). Files roll over every `rollover_s` of log time:
 ``run.mcap``, ``run.001.mcap``, ``run.002.mcap``... each self-contained (schemas, attachments,
 metadata repeated).
@@ -148,6 +152,8 @@ class LogWriter:
         self.bytes_closed = 0
         self._w: Writer | None = None
         self._f = None
+        self._pending: dict[int, list] = {}  # channel id -> messages of the open chunk
+        self._pending_bytes = 0
         self._file_t0: int | None = None
         self._open(0)
 
@@ -158,9 +164,9 @@ class LogWriter:
             self._f = self._opener(path, "wb")
             self._w = Writer(
                 self._f,
-                chunk_size=self.chunk_bytes,
+                chunk_size=1 << 62,  # chunks are closed here (flush), one group at a time
                 compression=CompressionType.ZSTD,
-                index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA,
+                index_types=IndexType.ALL,
             )
             self._w.start(profile=PROFILE, library="hoap3-hil recorder")
             now = time.time_ns()
@@ -168,6 +174,7 @@ class LogWriter:
                 self._w.add_attachment(now, now, name, media, data)
             for name, data in self.metadata.items():
                 self._w.add_metadata(name, data)
+            self._w.add_metadata("format", {"version": str(S.FORMAT_VERSION)})
             self._f.flush()
         except OSError as exc:
             raise _fail(path, exc) from None
@@ -216,11 +223,17 @@ class LogWriter:
         try:
             if cid is None:
                 cid = self._channel(topic)
-            self._w.add_message(
-                cid, log_time_ns, data, log_time_ns if publish_time_ns is None else publish_time_ns
-            )
+            pub = log_time_ns if publish_time_ns is None else publish_time_ns
+            group = self._pending.get(cid)
+            if group is None:
+                group = self._pending[cid] = []
+            group.append((log_time_ns, data, pub))
+            self._pending_bytes += len(data) + 31
             self.messages += 1
-            if time.monotonic() - self._last_flush >= self.flush_s:
+            if (
+                self._pending_bytes >= self.chunk_bytes
+                or time.monotonic() - self._last_flush >= self.flush_s
+            ):
                 self.flush()
         except OSError as exc:
             self._abandon()
@@ -229,6 +242,11 @@ class LogWriter:
     def flush(self) -> None:
         """Close the open chunk and push it to the OS (a killed run keeps it)."""
         try:
+            add = self._w.add_message
+            for cid, group in self._pending.items():  # channel by channel
+                for t_log, data, pub in group:
+                    add(cid, t_log, data, pub)
+            self._pending, self._pending_bytes = {}, 0
             self._w.flush()
         except OSError as exc:
             self._abandon()
@@ -236,6 +254,7 @@ class LogWriter:
         self._last_flush = time.monotonic()
 
     def _finish_file(self) -> None:
+        self.flush()
         try:
             self._w.finish()
             self._f.flush()
@@ -255,6 +274,7 @@ class LogWriter:
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """Metadata record in the current file (e.g. the run summary at the end)."""
+        self.flush()
         try:
             self._w.add_metadata(name, {k: str(v) for k, v in data.items()})
         except OSError as exc:
