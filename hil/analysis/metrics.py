@@ -313,7 +313,7 @@ class _Pass:
         f = _read(_TRUTH, block, start, end)
         # contact cycles: fell is on each of them (format 2 leaves out a centre or margin that
         # is not finite; format 1 wrote null)
-        have = (f.has("fell") | f.has("stability_margin_m") | f.has("support_centre_xy_m[0]"))
+        have = f.has("fell") | f.has("stability_margin_m") | f.has("support_centre_xy_m[0]")
         have = have.astype(float)
         cols = np.column_stack([f.icol("cycle"), f.f[:, 1:10], f.col("fell"), have])
         self.queue("/truth", cols, block, (start, end))

@@ -1,13 +1,13 @@
 """MCAP writer with crash safety, rollover and disk checks.
 
 Chunked (zstd) and fully indexed: a Message Index record per channel after each chunk (16
-uncompressed bytes per message; the indexed readers of Foxglove and Lichtblick, @mcap/core's
-McapIndexedReader, refuse a chunk without them), chunk, attachment and metadata indexes. Inside a chunk the messages are grouped by
-channel (each channel's in log-time order; the message indexes give the readers log-time
-order across channels): the channels then compress apart, 5 % smaller than interleaved. A
-chunk is closed when it reaches `chunk_bytes` or when `flush_s` of wall time passed since the
-last one, so a SIGKILL loses at most the open
-chunk: <= flush_s of wall time (1 s by default). Files roll over every `rollover_s` of log time:
+uncompressed bytes per message; the indexed reader of Foxglove and Lichtblick, @mcap/core's
+McapIndexedReader, refuses a chunk without them), chunk, attachment and metadata indexes.
+Inside a chunk the messages are grouped by channel (each channel's in log-time order; the
+message indexes give readers the log-time order across channels), so the channels compress
+apart: 5 % smaller than interleaved. A chunk is closed when it reaches `chunk_bytes` or when
+`flush_s` of wall time passed since the last one, so a SIGKILL loses at most the open chunk:
+<= flush_s of wall time (1 s by default). Files roll over every `rollover_s` of log time:
 ``run.mcap``, ``run.001.mcap``, ``run.002.mcap``... each self-contained (schemas, attachments,
 metadata repeated).
 """
