@@ -179,7 +179,7 @@ def node_configs(cfg, *, realtime: bool = False, gui: bool = False) -> tuple[dic
         "seed": cfg.seed,
         "gui": gui,
         "lockstep_timeout_s": cfg.lockstep_timeout_s,
-        "world_overrides": {"solver": dict(cfg.world)} if cfg.world else {},
+        "world_overrides": world_overrides(cfg.world),
         "command_delay_cycles": 1 if getattr(cfg, "pipeline", False) else 0,
     }
     ctrl_cfg = {
@@ -194,6 +194,21 @@ def node_configs(cfg, *, realtime: bool = False, gui: bool = False) -> tuple[dic
     if cfg.secoc_key is not None:  # SecOC
         emu_cfg["secoc_key"] = ctrl_cfg["secoc_key"] = cfg.secoc_key
     return emu_cfg, ctrl_cfg
+
+
+#: `[world]` keys that set the robot's model error (robot_emu.world.WorldConfig); the other
+#: `[world]` keys are physics settings (SolverConfig).
+MODEL_ERROR_KEYS = ("mass_error", "com_error_m")
+
+
+def world_overrides(world: dict) -> dict:
+    """EmulatorConfig.world_overrides of a `[world]` table: model-error keys go to WorldConfig,
+    the rest to its SolverConfig."""
+    out: dict = {k: world[k] for k in MODEL_ERROR_KEYS if k in world}
+    solver = {k: v for k, v in world.items() if k not in MODEL_ERROR_KEYS}
+    if solver:
+        out["solver"] = solver
+    return out
 
 
 _WIRE_KEYS = ("nominal_bitrate", "data_bitrate", "peer_latency_s", "deadline_s")
@@ -224,7 +239,7 @@ def validate(cfg: RunConfig) -> None:
     from controller.core import VARIANTS
     from controller.law import LawConfig
     from robot_emu.ramp import parse_ramp
-    from robot_emu.world import SolverConfig
+    from robot_emu.world import SolverConfig, WorldConfig
 
     if cfg.controller not in VARIANTS:
         raise UserError(f"--controller {cfg.controller!r}: accepted are {', '.join(VARIANTS)}")
@@ -256,8 +271,15 @@ def validate(cfg: RunConfig) -> None:
         if cfg.profile != "fd":
             raise UserError(f"secoc key: profile {cfg.profile}; accepted profile is fd")
     for table, cls in (("law", LawConfig), ("world", SolverConfig)):
-        given = getattr(cfg, table)
+        given = dict(getattr(cfg, table))
         known = {f.name for f in dataclasses.fields(cls)}
+        if table == "world":
+            model_error = {k: given.pop(k) for k in MODEL_ERROR_KEYS if k in given}
+            known |= set(MODEL_ERROR_KEYS)
+            try:
+                WorldConfig(**model_error)
+            except (TypeError, ValueError) as exc:
+                raise UserError(f"--config [world]: {exc}") from None
         bad = sorted(set(given) - known)
         if bad:
             raise UserError(f"--config [{table}]: unknown keys {bad}; accepted are {sorted(known)}")

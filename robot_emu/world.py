@@ -19,6 +19,7 @@ import contextlib
 import itertools
 import math
 import os
+import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 
@@ -102,6 +103,10 @@ class WorldConfig:
     ramp: a RampProfile or a spec string (parsed with ``seed``), see robot_emu.ramp.
     settle_s: servos hold DEFAULT_POSTURE_RAD (ramp held at its t = 0 pose) this long before
         cycle 0.
+    mass_error, com_error_m: model error of the robot (the truth; a controller keeps reading the
+        nominal URDF): each link's mass is scaled by 1 + U(-mass_error, mass_error) (inertia
+        with it) and its CoM moved by U(-com_error_m, com_error_m) per axis (m, link frame),
+        drawn from ``seed`` (see perturb_urdf). 0 = the nominal URDF.
     """
 
     seed: int = 0
@@ -112,8 +117,14 @@ class WorldConfig:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     servo: ServoConfig = field(default_factory=ServoConfig)
     settle_s: float = 0.5
+    mass_error: float = 0.0
+    com_error_m: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.mass_error, int | float) and 0.0 <= self.mass_error < 1.0):
+            raise ValueError(f"WorldConfig.mass_error={self.mass_error!r}: accepted 0 <= x < 1")
+        if not (isinstance(self.com_error_m, int | float) and 0.0 <= self.com_error_m <= 0.05):
+            raise ValueError(f"WorldConfig.com_error_m={self.com_error_m!r}: accepted 0..0.05 m")
         if not (math.isfinite(self.dt_s) and 1e-4 <= self.dt_s <= 0.01):
             raise ValueError(f"WorldConfig.dt_s={self.dt_s!r}: accepted 1e-4..0.01 s")
         if not (math.isfinite(self.settle_s) and self.settle_s >= 0):
@@ -473,6 +484,41 @@ def signed_distance_to_polygon(p: np.ndarray, poly: np.ndarray) -> float:
     return _signed_distance(float(p[0]), float(p[1]), np.asarray(poly).tolist())
 
 
+_MODEL_ERROR_STREAM = 0x6D6F64656C  # spawn key of the model-error draws ("model")
+
+
+def perturb_urdf(text: str, seed: int, mass_error: float, com_error_m: float) -> str:
+    """URDF text with each link's inertial perturbed (the emulator's true model).
+
+    Per link, in document order, from numpy's Generator seeded by (seed, a fixed stream key,
+    independent of the sensor streams): mass *= 1 + U(-mass_error, mass_error), the inertia
+    tensor scaled with it, and the CoM origin moved by U(-com_error_m, com_error_m) per axis
+    (m, in the inertial origin's frame). Geometry, joints and collisions are untouched.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(_MODEL_ERROR_STREAM,)))
+    root = ET.fromstring(text)
+    for link in root.iter("link"):
+        inertial = link.find("inertial")
+        if inertial is None:
+            continue
+        scale = 1.0 + mass_error * rng.uniform(-1.0, 1.0)
+        shift = com_error_m * rng.uniform(-1.0, 1.0, 3)
+        mass = inertial.find("mass")
+        if mass is not None:
+            mass.set("value", repr(float(mass.get("value", "0")) * scale))
+        inertia = inertial.find("inertia")
+        if inertia is not None:
+            for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
+                if k in inertia.attrib:
+                    inertia.set(k, repr(float(inertia.get(k)) * scale))
+        origin = inertial.find("origin")
+        if origin is None:
+            origin = ET.SubElement(inertial, "origin")
+        xyz = np.array([float(v) for v in origin.get("xyz", "0 0 0").split()]) + shift
+        origin.set("xyz", " ".join(repr(float(v)) for v in xyz))
+    return ET.tostring(root, encoding="unicode")
+
+
 class World:
     """HOAP-3 on a tilting platform, in its own PyBullet client (DIRECT unless config.gui)."""
 
@@ -567,10 +613,22 @@ class World:
         flags = pb.URDF_USE_INERTIA_FROM_FILE
         if s.merge_fixed_links:
             flags |= pb.URDF_MERGE_FIXED_LINKS
-        with _quiet_stdout():
-            self.robot_id = pb.loadURDF(
-                HOAP3_URDF, [0, 0, 0.5], flags=flags, useFixedBase=False, physicsClientId=c
-            )
+        cfg = self.config
+        with contextlib.ExitStack() as stack:
+            path = HOAP3_URDF
+            if cfg.mass_error or cfg.com_error_m:  # the true model differs from the URDF
+                with open(HOAP3_URDF, encoding="utf-8") as f:
+                    text = perturb_urdf(f.read(), cfg.seed, cfg.mass_error, cfg.com_error_m)
+                tmp = stack.enter_context(
+                    tempfile.NamedTemporaryFile("w", suffix=".urdf", prefix="hoap3-true-")
+                )
+                tmp.write(text)
+                tmp.flush()
+                path = tmp.name
+            with _quiet_stdout():
+                self.robot_id = pb.loadURDF(
+                    path, [0, 0, 0.5], flags=flags, useFixedBase=False, physicsClientId=c
+                )
         rid = self.robot_id
         n = pb.getNumJoints(rid, physicsClientId=c)
         self._n_links = n
