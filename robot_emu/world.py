@@ -981,8 +981,8 @@ class World:
         return self._cache["feet"]
 
     def _contacts(self) -> tuple[list[tuple[list, list]], bool, list[bool]]:
-        """Per foot (contact points in the foot frame, normal forces N), whether a non-foot
-        link touches the platform, and per foot whether a sole point is within
+        """Per foot (contact points in the foot frame, forces along the sole normal N), whether
+        a non-foot link touches the platform, and per foot whether a sole point is within
         FOOT_CONTACT_TOLERANCE_M of it."""
         if "ct" not in self._cache:
             cps = pb.getContactPoints(self.robot_id, self.ramp_id, physicsClientId=self._cid)
@@ -1008,7 +1008,17 @@ class World:
                         dx * R[2] + dy * R[5] + dz * R[8],
                     )
                 )
-                feet[i][1].append(cp[9])
+                # The sensors feel the force along the sole normal (foot x axis), friction
+                # included: PyBullet keeps a persistent contact's normal from when it formed,
+                # so after the ramp tilts cp[9] is along a stale direction (measured: the
+                # vertical, 5 deg off the sole normal; the CoP of cp[9] was then 0.5 mm from
+                # the static CoM projection).
+                (n0, n1, n2), (a0, a1, a2), (b0, b1, b2) = cp[7], cp[11], cp[13]
+                feet[i][1].append(
+                    cp[9] * (n0 * R[0] + n1 * R[3] + n2 * R[6])
+                    + cp[10] * (a0 * R[0] + a1 * R[3] + a2 * R[6])
+                    + cp[12] * (b0 * R[0] + b1 * R[3] + b2 * R[6])
+                )
             self._cache["ct"] = (feet, other, near)
         return self._cache["ct"]
 
