@@ -143,6 +143,7 @@ _SAT = frozenset(
         "commands_rejected",
         "frames_rejected",
         "deadline_misses",
+        "commands_late",
         "compute_time_us",
     )
 )
@@ -466,5 +467,6 @@ class ControllerRx(_Rx):
                 commands_rejected=at["commands_rejected"],
                 frames_rejected=at["frames_rejected"],
                 deadline_misses=at["deadline_misses"],
+                commands_late=at.get("commands_late", 0),
             )
         return None

@@ -79,6 +79,9 @@ class StatusPacket:
     commands_rejected: int
     frames_rejected: int
     deadline_misses: int
+    #: Commands that arrived after their deadline; on the wire only where the profile's
+    #: status frames carry it (fd), else 0.
+    commands_late: int = 0
 
 
 @dataclass

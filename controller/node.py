@@ -7,7 +7,6 @@ the emulator, so any robot (or a user's controller in its place) can sit on the 
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -16,6 +15,7 @@ import can
 import numpy as np
 
 import canlink
+from canlink.rt import frozen_gc, node_cpu, request_realtime
 from controller.core import (
     FLAG_STALE_SENSORS,
     STATE_HOLD,
@@ -103,23 +103,6 @@ class ControllerTrace:
         out = {n: np.asarray(c) for n, c in zip(self.COLUMNS, cols, strict=True)}
         out["q_cmd_rad"] = np.asarray(self.q_cmd)
         return out
-
-
-def _enable_realtime() -> str:
-    """Try SCHED_FIFO and pinning to the last CPU; say what was granted."""
-    notes = []
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
-        notes.append("SCHED_FIFO 50")
-    except (PermissionError, OSError, AttributeError) as exc:
-        notes.append(f"SCHED_FIFO refused ({type(exc).__name__})")
-    try:
-        cpus = sorted(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {cpus[-1]})
-        notes.append(f"pinned to CPU {cpus[-1]}")
-    except (PermissionError, OSError, AttributeError) as exc:
-        notes.append(f"pinning refused ({type(exc).__name__})")
-    return ", ".join(notes)
 
 
 class ControllerNode:
@@ -231,7 +214,11 @@ class ControllerNode:
     def run(self) -> dict:
         """Serve until the robot goes quiet (idle timeout) or ``max_cycles``."""
         if self.cfg.realtime:
-            self.stats.rt_scheduling = _enable_realtime()
+            self.stats.rt_scheduling = request_realtime(node_cpu("controller"))
+        with frozen_gc():
+            return self._serve()
+
+    def _serve(self) -> dict:
         last_rx = time.monotonic()
         while not self._stop:
             msg = self.bus.recv(timeout=0.05)

@@ -22,12 +22,23 @@ def _before_fall(truth: dict) -> np.ndarray:
     return mask
 
 
+def sync_period_stats(wall_s) -> dict:
+    """SYNC period p50/p99/max (us) from the wall times (s) at which each SYNC went out."""
+    keys = ("sync_period_p50_us", "sync_period_p99_us", "sync_period_max_us")
+    if wall_s is None or len(wall_s) < 2:
+        return dict.fromkeys(keys)
+    period_us = np.diff(np.asarray(wall_s, dtype=float)) * 1e6
+    p50, p99 = np.percentile(period_us, (50, 99))
+    return dict(zip(keys, (round(float(v), 1) for v in (p50, p99, period_us.max())), strict=True))
+
+
 def summarise(emu: dict, truth: dict, ctrl: dict | None, ctrl_trace: dict | None) -> dict:
     """The `hil run --json` object (keys documented in the README)."""
     com_err = np.hypot(
         truth["com_proj_x_m"] - truth["support_x_m"], truth["com_proj_y_m"] - truth["support_y_m"]
     )
     # Before a fall these are meaningful; after it the robot is on the floor.
+    timing = sync_period_stats(truth.get("wall_s"))  # the whole run, fallen or not
     up = _before_fall(truth)
     com_err = com_err[up]
     truth = {k: v[up] for k, v in truth.items()}
@@ -46,7 +57,9 @@ def summarise(emu: dict, truth: dict, ctrl: dict | None, ctrl_trace: dict | None
         "cycle_time_p50_us": None,
         "cycle_time_p99_us": None,
         "deadline_misses": emu["deadline_misses"],
+        "commands_late": emu.get("commands_late", 0),
         "commands_timed_out": emu.get("commands_timed_out", 0),
+        **timing,
         "frames_lost": emu["frames_lost"],
         "frames_rejected": emu["frames_rejected"],
         "bus_load_pct": None,

@@ -44,8 +44,11 @@ class RunConfig:
     #: Wire timing (canlink.wiretime.LockstepWireBus keyword arguments, e.g. data_bitrate,
     #: peer_latency_s; {} = the DBC's bitrates); None: off. Lockstep only.
     wire_timing: dict | None = None
-    #: Pipelined lockstep (EmulatorConfig.command_delay_cycles = 1): the robot steps while the
-    #: controller computes; commands act one cycle later. Lockstep only.
+    #: Strict lockstep (EmulatorConfig.command_delay_cycles = 0): the robot applies the answer
+    #: to SYNC(k) before stepping, no actuation delay, the nodes take turns. Lockstep only.
+    #: Default (False): the synchronous-bus timing of real time, commands act at the next tick.
+    strict_lockstep: bool = False
+    #: Kept for old configurations: the pipelined timing is now the default (no effect).
     pipeline: bool = False
 
 
@@ -110,6 +113,7 @@ def _emulator_main(
             json.dump(emu_summary, f)
         node.close()
         if inj is not None:  # faults
+            inj.publish_rx(node.rx, node.stats.cycles)  # the frames of the last period too
             inj.save(os.path.join(out_dir, "faults_robot.json"))
             inj.close(own_inner=tel is None)
         if tel is not None:  # recording
@@ -180,7 +184,7 @@ def node_configs(cfg, *, realtime: bool = False, gui: bool = False) -> tuple[dic
         "gui": gui,
         "lockstep_timeout_s": cfg.lockstep_timeout_s,
         "world_overrides": world_overrides(cfg.world),
-        "command_delay_cycles": 1 if getattr(cfg, "pipeline", False) else 0,
+        "command_delay_cycles": 0 if getattr(cfg, "strict_lockstep", False) else 1,
     }
     ctrl_cfg = {
         "urdf_path": HOAP3_URDF,
@@ -255,12 +259,13 @@ def validate(cfg: RunConfig) -> None:
         parse_ramp(cfg.ramp, seed=cfg.seed)
     if cfg.wire_timing is not None:
         check_wire_timing(cfg.wire_timing, realtime=bool(getattr(cfg, "realtime", False)))
-    if cfg.pipeline and getattr(cfg, "realtime", False):
-        raise UserError("--pipeline: lockstep only (in real time the bus sets the timing)")
-    if cfg.pipeline and cfg.wire_timing is not None:
-        # The wire model takes the other nodes' frames to answer the cycle they arrive in; a
-        # pipelined command answers the one before (measured: 19 % of frames counted late).
-        raise UserError("--pipeline and --wire-timing: give one of them (not modelled together)")
+    if getattr(cfg, "strict_lockstep", False) and getattr(cfg, "realtime", False):
+        raise UserError(
+            "--strict-lockstep: lockstep only (real time applies each command at the tick after "
+            "its SYNC)"
+        )
+    if getattr(cfg, "strict_lockstep", False) and getattr(cfg, "pipeline", False):
+        raise UserError("--strict-lockstep and --pipeline: give one of them")
     if cfg.secoc_key is not None:  # SecOC
         from canlink.secoc import SecOCError, parse_key
 
@@ -394,8 +399,15 @@ def run(
         ctrl_trace = dict(np.load(os.path.join(out_dir, "controller.npz")))
     out = summarise(emu_sum, truth, ctrl_sum, ctrl_trace)
     out["bus_load_pct"] = round(float(report.total_pct), 2)
-    out["wall_time_s"] = round(wall, 3)
-    out["realtime_factor"] = round(out["sim_time_s"] / wall, 3) if wall > 0 else None
+    # The loop's own wall time (cycle 0 to the end) judges real time; start-up is apart.
+    loop_wall = emu_sum.get("wall_time_s") or wall
+    out["wall_time_s"] = round(loop_wall, 3)
+    out["total_wall_s"] = round(wall, 3)
+    out["realtime_factor"] = round(out["sim_time_s"] / loop_wall, 3) if loop_wall > 0 else None
+    out["rt_scheduling"] = {
+        "emulator": emu_sum.get("rt_scheduling"),
+        "controller": (ctrl_sum or {}).get("rt_scheduling"),
+    }
     out["controller"] = cfg.controller
     out["ramp"] = cfg.ramp
     out["seed"] = cfg.seed

@@ -73,7 +73,9 @@ class SoakConfig:
     world: dict = field(default_factory=dict)
     #: wire timing (see RunConfig.wire_timing); None: off
     wire_timing: dict | None = None
-    #: pipelined lockstep (see RunConfig.pipeline)
+    #: strict lockstep (see RunConfig.strict_lockstep); default: the real-time timing
+    strict_lockstep: bool = False
+    #: kept for old callers: the pipelined timing is now the default (no effect)
     pipeline: bool = False
 
 
@@ -107,6 +109,7 @@ def run_soak(
         world=dict(cfg.world),
         lockstep_timeout_s=cfg.lockstep_timeout_s,
         wire_timing=cfg.wire_timing,
+        strict_lockstep=cfg.strict_lockstep,
         pipeline=cfg.pipeline,
     )
     runner.validate(rcfg)

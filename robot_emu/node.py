@@ -9,6 +9,7 @@ robot's bus.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -17,6 +18,7 @@ import can
 import numpy as np
 
 import canlink
+from canlink.rt import frozen_gc, node_cpu, request_realtime
 from robot_emu import hoap3
 from robot_emu.actuators import ServoBank, ServoConfig
 from robot_emu.ramp import DEFAULT_RAMP, parse_ramp
@@ -54,17 +56,27 @@ class EmulatorConfig:
     world_overrides: dict = field(default_factory=dict)
     #: SecOC key (hex, docs/security.md): accept only authenticated, fresh commands (fd only).
     secoc_key: str | None = None
-    #: Lockstep: 0 = the command answering cycle k's sensors is applied from cycle k (strict);
-    #: 1 = from cycle k + 1 (pipelined lockstep: the robot steps its physics while the controller
-    #: computes, one cycle of transport delay as on a real bus; still deterministic).
-    command_delay_cycles: int = 0
+    #: 1 (default) = the command answering SYNC(k) is applied at tick k + 1, as on a
+    #: synchronous bus (one cycle of actuation delay; the robot steps its physics while the
+    #: controller computes); 0 = strict lockstep: applied at once, the nodes take turns (no
+    #: delay; lockstep only).
+    command_delay_cycles: int = 1
+    #: Real time: the wait for a tick sleeps until this long before it, then polls (s).
+    spin_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.command_delay_cycles not in (0, 1):
             raise ValueError(
                 f"command_delay_cycles={self.command_delay_cycles!r}: accepted 0 (strict "
-                "lockstep) or 1 (pipelined)"
+                "lockstep) or 1 (one cycle of actuation delay)"
             )
+        if self.mode == "realtime" and self.command_delay_cycles != 1:
+            raise ValueError(
+                "command_delay_cycles=0 (strict lockstep): accepted only with mode 'lockstep'; "
+                "real time always applies a command at the tick after its SYNC"
+            )
+        if not (math.isfinite(self.spin_s) and 0.0 <= self.spin_s <= 0.001):
+            raise ValueError(f"spin_s={self.spin_s!r}: accepted 0..0.001 s")
 
 
 @dataclass
@@ -73,12 +85,13 @@ class EmulatorStats:
     frames_sent: int = 0
     frames_received: int = 0
     commands_accepted: int = 0
-    commands_late: int = 0
+    commands_late: int = 0  # arrived after their deadline (real time) or their cycle (lockstep)
     commands_timed_out: int = 0
     deadline_misses: int = 0
     connected: bool = False
     fell: bool = False
     fell_at_s: float | None = None
+    rt_scheduling: str = "not requested"
 
 
 class EmulatorNode:
@@ -151,34 +164,105 @@ class EmulatorNode:
             send(msg)
         self.stats.frames_sent += len(msgs)
 
-    def _poll(self, timeout_s: float, cycle: int) -> canlink.CommandPacket | None:
-        """Receive until the command for ``cycle`` arrives or ``timeout_s`` passes."""
-        early = self._early
-        if early is not None and early.cycle <= cycle:
-            self._early = None
-            if early.cycle == cycle:
-                return early
+    def _handle(self, msg: can.Message, cycle: int) -> canlink.CommandPacket | None:
+        """Feed one received frame; the command answering ``cycle`` if it completes one.
+
+        A command for an earlier cycle is late (counted, dropped); one for a later cycle is kept
+        for its turn (the wait for ``cycle`` then gave up on it)."""
+        self.stats.frames_received += 1
+        cmd = self.rx.feed(msg)
+        if cmd is None:
+            return None
+        if cmd.cycle == cycle:
+            return cmd
+        if cmd.cycle > cycle:
+            self._early = cmd
+        else:
             self.stats.commands_late += 1
+        return None
+
+    def _early_for(self, cycle: int) -> canlink.CommandPacket | None:
+        early = self._early
+        if early is None or early.cycle > cycle:
+            return None
+        self._early = None
+        if early.cycle == cycle:
+            return early
+        self.stats.commands_late += 1
+        return None
+
+    def _wait_command(self, cycle: int, timeout_s: float) -> canlink.CommandPacket | None:
+        """Lockstep: receive until the command answering ``cycle`` arrives or the timeout."""
+        cmd = self._early_for(cycle)
+        if cmd is not None:
+            return cmd
+        recv = self.bus.recv
         deadline = time.monotonic() + timeout_s
         while True:
             remaining = deadline - time.monotonic()
-            msg = self.bus.recv(timeout=max(remaining, 0.0))
+            msg = recv(timeout=max(remaining, 0.0))
             if msg is not None:
-                self.stats.frames_received += 1
-                cmd = self.rx.feed(msg)
+                cmd = self._handle(msg, cycle)
                 if cmd is not None:
-                    if cmd.cycle == cycle:
-                        return cmd
-                    if cmd.cycle > cycle:  # pipelined: the next cycle's, while this one is lost
-                        self._early = cmd
-                        return None
-                    self.stats.commands_late += 1
-                    continue
-            if remaining <= 0:
+                    return cmd
+                if self._early is not None:  # a later cycle's: this one is lost
+                    return None
+            elif remaining <= 0:
                 return None
 
-    def _publish(self, cycle: int, readings) -> None:
-        frames = self.tx.sync(cycle)
+    def _until_tick(self, cycle: int, tick_s: float) -> canlink.CommandPacket | None:
+        """Real time: receive until the monotonic clock reaches ``tick_s``; the command
+        answering ``cycle`` if it arrived before the tick (after it, it is late)."""
+        cmd = self._early_for(cycle)
+        recv, clock, spin = self.bus.recv, time.monotonic, self.cfg.spin_s
+        while True:
+            remaining = tick_s - clock()
+            if remaining <= 0:  # what arrived before the tick counts, even if the robot is late
+                while (msg := recv(timeout=0.0)) is not None:
+                    got = self._handle(msg, cycle)
+                    if got is not None:
+                        cmd = got
+                return cmd
+            # sleep in the receive until just before the tick, then poll: the kernel's wake-up
+            # after a timed sleep is late by tens of microseconds
+            msg = recv(timeout=remaining - spin if remaining > spin else 0.0)
+            if msg is not None:
+                got = self._handle(msg, cycle)
+                if got is not None:
+                    cmd = got
+
+    def _await_command(self, cycle: int, tick_s: float) -> canlink.CommandPacket | None:
+        """The command answering SYNC(``cycle``), counted: real time until ``tick_s``,
+        lockstep until it arrives (or the lockstep timeout)."""
+        cfg, stats = self.cfg, self.stats
+        if cfg.mode == "realtime":
+            cmd = self._until_tick(cycle, tick_s)
+            if cmd is None:
+                stats.deadline_misses += 1
+            return cmd
+        wait = cfg.lockstep_timeout_s if stats.connected else cfg.connect_timeout_s
+        if self._missed_in_row >= cfg.missed_before_fast:
+            wait = min(wait, cfg.lost_timeout_s)  # the controller is gone, not slow
+        cmd = self._wait_command(cycle, wait)
+        if cmd is None:
+            stats.commands_timed_out += 1
+            self._missed_in_row += 1
+        else:
+            self._missed_in_row = 0
+        return cmd
+
+    def _drain(self, cycle: int, quiet_s: float = 0.02, max_s: float = 0.2) -> None:
+        """At the end: check and count the frames still arriving (until ``quiet_s`` without
+        one, at most ``max_s``), so that the counters account for everything sent in the run."""
+        end = time.monotonic() + max_s
+        while time.monotonic() < end:
+            msg = self.bus.recv(timeout=quiet_s)
+            if msg is None:
+                return
+            self._handle(msg, cycle)
+
+    def _frames(self, cycle: int, readings) -> list[can.Message]:
+        """Sensor frames (and every ``status_every`` cycles ROBOT_STATUS) of ``cycle``."""
         pkt = canlink.SensorPacket(
             cycle=cycle,
             q_counts=np.asarray(readings.encoder_counts)[self._bus_idx],
@@ -186,10 +270,14 @@ class EmulatorNode:
             accel_counts=readings.accel_counts,
             fsr_counts=readings.fsr_counts,
         )
-        frames += self.tx.sensors(pkt)
-        if cycle % self.cfg.status_every == 0:
-            hold = self.servos.hold
-            status = canlink.StatusPacket(
+        return self.tx.sensors(pkt)
+
+    def _status_frames(self, cycle: int) -> list[can.Message]:
+        if cycle % self.cfg.status_every:
+            return []
+        hold = self.servos.hold
+        return self.tx.status(
+            canlink.StatusPacket(
                 cycle=cycle,
                 mode=MODES.index(self.cfg.mode),
                 servo_hold=hold,
@@ -199,9 +287,9 @@ class EmulatorNode:
                 commands_rejected=self.servos.rejected,
                 frames_rejected=self.rx.stats.total_rejected,
                 deadline_misses=self.stats.deadline_misses,
+                commands_late=self.stats.commands_late,
             )
-            frames += self.tx.status(status)
-        self._send(frames)
+        )
 
     def _command_rad(self, q_counts: np.ndarray) -> np.ndarray:
         """Full 21-joint target (rad) of a command's counts; joints off the profile keep the
@@ -210,49 +298,57 @@ class EmulatorNode:
         q[self._bus_idx] = np.asarray(q_counts, dtype=float) / self.counts_per_rad
         return q
 
+    def _observe(self, cycle: int):
+        """Sample the sensors of the state the world is in (cycle ``cycle``), snapshot its
+        truth, hand it to the oracle and begin its trace row; (readings, frames, truth)."""
+        readings = self.world.sense()
+        truth = self.world.truth()
+        if self.on_truth is not None:  # the oracle reads it when it handles this cycle
+            self.on_truth(cycle, truth)
+        self.trace.begin(cycle, truth)
+        return readings, self._frames(cycle, readings), truth
+
     # -- main loop ------------------------------------------------------------------------
     def stop(self) -> None:
         """Ask the loop to end after the current cycle (thread- and signal-safe)."""
         self._stop = True
 
     def run(self, progress: Callable[[int, int], None] | None = None) -> dict:
-        """Run for the configured duration; return the summary (see :meth:`summary`)."""
+        """Run for the configured duration; return the summary (see :meth:`summary`).
+
+        Cycle k, as on a synchronous bus (docs/protocol.md, "Timing"): at tick k the robot
+        sends SYNC(k) and the sensor frames of state x_k (sampled during the previous period),
+        applies the command that answered SYNC(k-1), steps x_k -> x_k+1 and samples the next
+        sensors while the controller computes its answer to k. Tick k is the 1 kHz clock in
+        real time, and the arrival of the command answering k-1 in lockstep. Strict lockstep
+        (``command_delay_cycles = 0``) instead waits after SYNC(k) for the answer to k and
+        applies it at once: no actuation delay, and the two nodes take turns.
+        """
+        if self.cfg.mode == "realtime":
+            self.stats.rt_scheduling = request_realtime(node_cpu("robot"))
+        with frozen_gc():
+            return self._run(progress)
+
+    def _run(self, progress: Callable[[int, int], None] | None) -> dict:
         cfg, world, stats, trace = self.cfg, self.world, self.stats, self.trace
         n_cycles = int(round(cfg.duration_s / self.contract.cycle_s))
         dt = self.contract.cycle_s
+        delay = cfg.command_delay_cycles
         t0_wall = time.perf_counter()
-        next_tick = time.monotonic()
+        readings, frames, truth = self._observe(0)
+        tick0 = time.monotonic()
+        sync_wall: list[float] = []
+        self._sync_wall = sync_wall
         for k in range(n_cycles):
             if self._stop:
                 break
-            readings = world.sense()
-            truth = None
-            if self.on_truth is not None:  # the oracle reads it when it handles cycle k
-                truth = world.truth()
-                self.on_truth(k, truth)
-            self._publish(k, readings)
-            # While the controller computes: the truth of cycle k (the world does not move
-            # until the command is in) and the truth half of its trace row.
-            if truth is None:
-                truth = world.truth()
-            trace.begin(k, truth)
-            if cfg.mode == "lockstep" and k < cfg.command_delay_cycles:
-                cmd = None  # pipelined: no command answers a cycle before 0
-            elif cfg.mode == "lockstep":
-                wait = cfg.lockstep_timeout_s if stats.connected else cfg.connect_timeout_s
-                if self._missed_in_row >= cfg.missed_before_fast:
-                    wait = min(wait, cfg.lost_timeout_s)  # the controller is gone, not slow
-                cmd = self._poll(wait, k - cfg.command_delay_cycles)
-                if cmd is None:
-                    stats.commands_timed_out += 1
-                    self._missed_in_row += 1
-                else:
-                    self._missed_in_row = 0
-            else:
-                next_tick += dt
-                cmd = self._poll(max(next_tick - time.monotonic(), 0.0), k)
-                if cmd is None:
-                    stats.deadline_misses += 1
+            cmd = None
+            if delay and k > 0:  # tick k: the answer to SYNC(k-1)
+                cmd = self._await_command(k - 1, tick0 + k * dt)
+            sync_wall.append(time.perf_counter())
+            self._send(self.tx.sync(k) + frames + self._status_frames(k))
+            if not delay:  # strict lockstep: the answer to SYNC(k), applied at once
+                cmd = self._await_command(k, math.inf)
             servos = self.servos
             if cmd is not None:
                 stats.connected = True
@@ -260,7 +356,7 @@ class EmulatorNode:
                 servos.command(self._command_rad(cmd.q_counts), cmd.cycle)
             targets = servos.tick(k * dt)
             world.set_joint_targets(targets)
-            trace.end(cmd is not None, servos.hold)
+            trace.end(cmd is not None, servos.hold, sync_wall[-1])
             if self.on_cycle is not None:
                 self.on_cycle(k, truth, readings, targets, cmd)
             # Fall detection reads contacts: every contact_every cycles (10 ms) is enough.
@@ -273,9 +369,16 @@ class EmulatorNode:
             for _ in range(self._steps_per_cycle):
                 world.step()
             stats.cycles = k + 1
+            if k + 1 < n_cycles:
+                readings, frames, truth = self._observe(k + 1)
             if progress is not None:
                 progress(k + 1, n_cycles)
+        if delay and stats.cycles == n_cycles and n_cycles:
+            # Close the last period at its tick: the answer to the last SYNC is due (and counted)
+            # like any other, though no step is left to apply it to.
+            self._await_command(n_cycles - 1, tick0 + n_cycles * dt)
         self.wall_time_s = time.perf_counter() - t0_wall
+        self._drain(n_cycles)
         return self.summary()
 
     def summary(self) -> dict:
@@ -302,6 +405,7 @@ class EmulatorNode:
             "commands_clamped": self.servos.clamped,
             "commands_rejected": self.servos.rejected,
             "deadline_misses": s.deadline_misses,
+            "rt_scheduling": s.rt_scheduling,
             "connected": s.connected,
             "fell": s.fell,
             "fell_at_s": s.fell_at_s,

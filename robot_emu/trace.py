@@ -38,8 +38,8 @@ class EmulatorTrace:
 
     The contact-derived columns (support centre, stability margin) cost a convex hull per
     sample, so they are sampled every ``contact_every`` cycles (NaN in between); everything else
-    is sampled every cycle. ``wall_s`` is the monotonic wall time when the cycle's command was
-    applied (its differences are the period jitter in real-time mode).
+    is sampled every cycle. ``wall_s`` is the wall time (perf_counter, s) when SYNC(k) went out:
+    its differences are the SYNC period (the jitter in real-time mode).
 
     A row is written in two halves, so the truth half can be computed while the node waits
     for its command: ``begin(cycle, truth)``, then ``end(command_ok, hold)``; ``append`` does
@@ -86,11 +86,13 @@ class EmulatorTrace:
             fell,
         )
 
-    def end(self, command_ok: bool, hold: bool) -> None:
-        """Command half: closes the row begun last, stamped with the wall time now."""
+    def end(self, command_ok: bool, hold: bool, wall_s: float | None = None) -> None:
+        """Command half: closes the row begun last, stamped with ``wall_s`` (perf_counter s;
+        default now)."""
         if self._head is None:
             raise RuntimeError("EmulatorTrace.end: no row begun")
-        self._rows.append((*self._head, command_ok, hold, time.perf_counter()))
+        wall = time.perf_counter() if wall_s is None else wall_s
+        self._rows.append((*self._head, command_ok, hold, wall))
         self._head = None
 
     def append(self, cycle: int, truth, targets_rad: np.ndarray, command_ok: bool, hold: bool):

@@ -33,7 +33,7 @@ from robot_emu.ramp import DEFAULT_RAMP, RampProfile, parse_ramp
 from robot_emu.sensors import IMU_POS_CHEST_M, SensorConfig, SensorReadings, SensorSuite
 
 GRAVITY_MPS2 = 9.81
-_RAMP_BLOCK = 1000  # profile samples evaluated at once (vectorised)
+_RAMP_BLOCK = 100  # profile samples evaluated at once (vectorised; small: no stall at 1 kHz)
 # Foot frame axes at q = 0 in the world/ramp frame: x = sole normal (up), y = -y, z = forward.
 _R_FOOT_LEVEL = np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
 _SOLE_CORNERS_LIST = [

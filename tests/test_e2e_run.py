@@ -77,8 +77,8 @@ def test_none_falls_on_a_slope_that_sesc_kf_survives():
         (["--wire-timing", "--realtime"], "lockstep only"),
         (["--wire-data-bitrate", "10"], "--wire-data-bitrate"),
         (["--wire-latency-us", "-5"], "--wire-latency-us"),
-        (["--pipeline", "--wire-timing"], "--pipeline and --wire-timing"),
-        (["--pipeline", "--realtime"], "--pipeline"),
+        (["--strict-lockstep", "--realtime"], "--strict-lockstep"),
+        (["--strict-lockstep", "--pipeline"], "--strict-lockstep and --pipeline"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, needle):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -56,7 +57,7 @@ def _run(
     profile: str = "fd",
     duration_s: float = 0.3,
     peer: bool = True,
-    delay: int = 0,
+    delay: int = 1,
 ):
     spec = f"virtual:emu-node-{os.getpid()}-{tag}"
     p = Peer(spec, profile) if peer else None
@@ -82,6 +83,10 @@ def _run(
         p.start()
     try:
         out = node.run()
+        # the robot does not wait for the answer to its last cycle: let the peer read it all
+        deadline = time.monotonic() + 5.0
+        while p is not None and len(p.heard) < out["frames_sent"] and time.monotonic() < deadline:
+            time.sleep(0.005)
     finally:
         node.close()
         if p is not None:
@@ -94,7 +99,8 @@ def test_same_seed_same_frames_bit_for_bit_other_seed_differs():
     out_b, tr_b, heard_b, _ = _run(3, "b")
     _, _, heard_c, _ = _run(4, "c")
     assert out_a["commands_timed_out"] == out_b["commands_timed_out"] == 0
-    assert out_a["commands_accepted"] == out_a["cycles"] == 300
+    # (no command answers a cycle before 0: the answer to k acts at tick k + 1)
+    assert out_a["commands_accepted"] == out_a["cycles"] - 1 == 299
     assert len(heard_a) == out_a["frames_sent"] > 5 * 300
     assert heard_a == heard_b
     for col in COLUMNS:
@@ -121,13 +127,14 @@ def test_trace_rows_are_the_truth_the_node_saw():
     assert np.isfinite(tr["stability_margin_m"][sampled]).all()
     assert np.isnan(tr["stability_margin_m"][~sampled]).all()
     assert (tr["stability_margin_m"][sampled] > 0.02).all()  # standing, CoM well inside
-    assert tr["command_ok"].all() and not tr["servo_hold"].any() and not tr["fell"].any()
+    assert not tr["command_ok"][0] and tr["command_ok"][1:].all()  # the answer to k at k + 1
+    assert not tr["servo_hold"].any() and not tr["fell"].any()
     assert (np.diff(tr["wall_s"]) > 0).all()
 
 
 def test_classic_profile_two_physics_steps_per_cycle():
     out, tr, heard, _ = _run(1, "classic", profile="classic", duration_s=0.2)
-    assert out["cycles"] == 100 and out["commands_accepted"] == 100
+    assert out["cycles"] == 100 and out["commands_accepted"] == 99
     np.testing.assert_allclose(np.diff(tr["t_s"]), 0.002, rtol=0, atol=1e-12)
     assert out["frames_rejected"] == 0 and len(heard) == out["frames_sent"]
 
@@ -135,7 +142,7 @@ def test_classic_profile_two_physics_steps_per_cycle():
 def test_without_controller_commands_time_out_and_servos_hold():
     out, tr, _, seen = _run(0, "alone", duration_s=0.06, peer=False)
     assert out["cycles"] == 60 and out["commands_accepted"] == 0
-    assert out["commands_timed_out"] == 60 and not out["connected"]
+    assert out["commands_timed_out"] == 60 and not out["connected"]  # every period closes
     assert not tr["command_ok"].any() and tr["servo_hold"][-1]  # hold after 20 ms
     assert all(cmd is None for *_, cmd in seen)
 
@@ -160,10 +167,10 @@ def test_trace_row_needs_its_truth_half_first():
         EmulatorTrace().end(True, False)
 
 
-def test_pipelined_lockstep_applies_each_command_one_cycle_later_deterministically():
-    out_a, tr_a, heard_a, seen = _run(5, "pipe-a", delay=1)
-    out_b, tr_b, heard_b, _ = _run(5, "pipe-b", delay=1)
-    _, tr_strict, _, _ = _run(5, "pipe-strict")
+def test_default_lockstep_applies_each_command_at_the_next_tick_deterministically():
+    out_a, tr_a, heard_a, seen = _run(5, "pipe-a")
+    out_b, tr_b, heard_b, _ = _run(5, "pipe-b")
+    _, tr_strict, _, seen_strict = _run(5, "pipe-strict", delay=0)
     # (the peer may stop before it has read the last cycle's frames: compare what both heard)
     n = min(len(heard_a), len(heard_b))
     assert n > len(heard_a) - 10 and heard_a[:n] == heard_b[:n]
@@ -174,6 +181,30 @@ def test_pipelined_lockstep_applies_each_command_one_cycle_later_deterministical
     assert all(cmd is not None and cmd.cycle == k - 1 for k, _, _, cmd in seen[1:])
     assert out_a["commands_timed_out"] == 0 and out_a["commands_late"] == 0
     assert not np.array_equal(tr_a["com_x_m"], tr_strict["com_x_m"])  # the delay is real
+    assert all(cmd is not None and cmd.cycle == k for k, _, _, cmd in seen_strict)
+
+
+def test_frames_show_the_delay_command_k_arrives_before_sync_k_plus_1():
+    """On the wire: SYNC(k), sensors(k), then the answer to k, then SYNC(k+1): the robot waits
+    for the answer to k before it opens k+1, and applies it at that tick."""
+    c = canlink.load_contract("fd")
+    sync_id = c.specs["SYNC"].frame_id
+    cmd_id = c.specs["JOINT_CMD"].frame_id
+    spec = f"virtual:emu-node-{os.getpid()}-order"
+    tap = canlink.open_bus(spec, fd=True)
+    out, _, _, seen = _run(2, "order", duration_s=0.05)
+    order = []
+    while (m := tap.recv(0.0)) is not None:
+        if m.arbitration_id in (sync_id, cmd_id):
+            cyc = int.from_bytes(bytes(m.data[3:7]), "little")
+            order.append(("S" if m.arbitration_id == sync_id else "C", cyc))
+    tap.shutdown()
+    syncs = [k for t, k in order if t == "S"]
+    assert syncs == list(range(out["cycles"]))
+    for k in range(out["cycles"] - 1):  # the answer to k lies between SYNC(k) and SYNC(k+1)
+        i, j = order.index(("S", k)), order.index(("S", k + 1))
+        assert ("C", k) in order[i:j]
+    assert [cmd.cycle for _, _, _, cmd in seen[1:]] == list(range(out["cycles"] - 1))
 
 
 def test_command_delay_other_than_0_or_1_is_refused():

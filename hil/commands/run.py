@@ -19,7 +19,7 @@ EXAMPLES = """examples:
   hil run --duration 60 --log logs/sine.mcap   # then: hil analyze logs/sine.mcap
   hil run --no-log --json                   # no MCAP log (default: one in logs/)
   hil run --wire-timing --wire-data-bitrate 2e6   # an overloaded FD bus: late commands
-  hil run --pipeline --duration 60          # commands act one cycle later; ~2x faster
+  hil run --strict-lockstep --duration 60   # zero-delay lockstep (no actuation delay)
 
 exit status: 0 if the robot stayed up, 1 if it fell, 2 on bad input.
 """
@@ -108,18 +108,28 @@ def add_log_args(p) -> None:
 
 def add_wire_args(p) -> None:
     """--wire-timing, --wire-data-bitrate, --wire-latency-us (hil run / hil soak)."""
-    g = p.add_argument_group("bus timing (lockstep only)")
+    g = p.add_argument_group(
+        "bus timing (docs/protocol.md: a command answering SYNC(k) acts at tick k+1, in real "
+        "time and in lockstep alike)"
+    )
     g.add_argument(
         "--wire-timing",
         action="store_true",
-        help="model each frame's time on the wire (ID arbitration, the DBC's bitrates): a "
-        "command that ends on the wire after its 1 ms deadline is dropped and counted",
+        help="lockstep: model each frame's time on the wire (ID arbitration, the DBC's "
+        "bitrates): a command that ends on the wire after its deadline (SYNC(k+1)) is dropped "
+        "and counted",
+    )
+    g.add_argument(
+        "--strict-lockstep",
+        action="store_true",
+        help="zero-delay lockstep: the robot waits for the answer to SYNC(k) and applies it "
+        "before stepping (the nodes take turns; about half as fast; lockstep only)",
     )
     g.add_argument(
         "--pipeline",
         action="store_true",
-        help="pipelined lockstep: the robot steps while the controller computes, so commands act "
-        "one cycle (1 ms) later, as on a real bus; about twice as fast on 2 cores",
+        help="the default timing (the robot steps while the controller computes); kept for old "
+        "scripts",
     )
     g.add_argument(
         "--wire-data-bitrate",
@@ -228,6 +238,9 @@ def config_from_args(args) -> object:
     if wire is not None:
         base["wire_timing"] = wire
     base["pipeline"] = bool(getattr(args, "pipeline", False) or base.get("pipeline", False))
+    base["strict_lockstep"] = bool(
+        getattr(args, "strict_lockstep", False) or base.get("strict_lockstep", False)
+    )
     return RunConfig(**base, law=law, world=world)
 
 

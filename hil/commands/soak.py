@@ -16,7 +16,7 @@ EXAMPLES = """examples:
   hil soak --duration 60 --secoc-key 00112233445566778899aabbccddeeff --rogue
   hil soak --duration 60 --no-log
   hil soak --duration 60 --wire-timing        # frames take their wire time (ID arbitration)
-  hil soak --duration 1h --pipeline           # pipelined lockstep: about twice as fast
+  hil soak --duration 1h --strict-lockstep    # zero-delay lockstep (the nodes take turns)
 
 criteria (one JUnit testcase each): never_fell, com_error, slope_error, frames_reconciled,
 fault_responses, no_crash_no_hang, log_intact. Bounds are in the plan's [criteria] table.
@@ -150,6 +150,7 @@ def run(args) -> int:
         secoc_key=_key(args.secoc_key),
         rogue=args.rogue,
         wire_timing=wire_from_args(args),
+        strict_lockstep=args.strict_lockstep,
         pipeline=args.pipeline,
     )
     log = log_path_from_args(args, "soak")
