@@ -355,7 +355,7 @@ class EmulatorNode:
                 stats.commands_accepted += 1
                 servos.command(self._command_rad(cmd.q_counts), cmd.cycle)
             targets = servos.tick(k * dt)
-            world.set_joint_targets(targets)
+            world.set_joint_targets(targets, over_steps=self._steps_per_cycle)
             trace.end(cmd is not None, servos.hold, sync_wall[-1])
             if self.on_cycle is not None:
                 self.on_cycle(k, truth, readings, targets, cmd)

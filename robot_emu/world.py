@@ -135,6 +135,11 @@ class WorldConfig:
             raise ValueError(f"WorldConfig.seed={self.seed!r}: accepted a non-negative int")
 
 
+#: An explicit-PD arm joint moving this far (rad) from the posture its gain caps were computed
+#: at has them recomputed (World._refresh_pd_caps).
+PD_CAP_REFRESH_RAD = math.radians(3.0)
+
+
 class _lazy:
     """Compute-once attribute (like functools.cached_property, without its lock)."""
 
@@ -765,6 +770,7 @@ class World:
         )
         self._targets_all = np.array([hoap3.DEFAULT_POSTURE_RAD[j] for j in self._movable])
         self._targets_list: list[float] | None = None  # _targets_all as a list, when current
+        self._ramp_targets: list | None = None  # set_joint_targets(..., over_steps > 1)
         self._targets_dirty = True
         self._init_servo_gains()
         self._read_joints()
@@ -776,6 +782,7 @@ class World:
             pb.stepSimulation(physicsClientId=c)
             self._read_joints()
         self._k = 0
+        self._k_sensed = -1  # the first sample covers one step
         self._v_imu = None
         self._post_step()
         self._v_imu_prev = None  # no acceleration estimate before the first step: a = 0
@@ -807,16 +814,41 @@ class World:
         self._pd_idx = [self._movable_idx[i] for i in pdj]
         self._motor_forces = [self._forces[i] for i in pos]
         self._pd_force = self._force_arr[self._pd_pos]
-        dt = self.dt_s
-        ip = inertia[self._pd_pos]
-        self._kp = np.minimum(sc.kp_nm_per_rad, 0.5 * ip / dt**2)
-        self._kd = np.minimum(sc.kd_nms_per_rad, 0.5 * ip / dt)
-        self._kp_list, self._kd_list = self._kp.tolist(), self._kd.tolist()
         self._pd_pos_list = self._pd_pos.tolist()
+        arm = [i for i in pdj if self._movable[i] in hoap3.ARM_JOINTS]
+        self._pd_arm_pos = arm
+        self._set_pd_caps(inertia, self._targets_all)
         if self._pd_idx:  # switch off PyBullet's default velocity motors on the PD joints
             pb.setJointMotorControlArray(
                 rid, self._pd_idx, pb.VELOCITY_CONTROL, forces=[0.0] * len(pdj), physicsClientId=c
             )
+
+    def _set_pd_caps(self, inertia: np.ndarray, q_all: np.ndarray) -> None:
+        """PD gains capped at the explicit-integration stability limits kp <= 0.5 I/dt^2,
+        kd <= 0.5 I/dt for the effective inertias ``inertia`` (movable order) of posture
+        ``q_all``; the arm posture they hold for is kept (see :meth:`_refresh_pd_caps`)."""
+        sc, dt = self.config.servo, self.dt_s
+        ip = inertia[self._pd_pos]
+        self._kp = np.minimum(sc.kp_nm_per_rad, 0.5 * ip / dt**2)
+        self._kd = np.minimum(sc.kd_nms_per_rad, 0.5 * ip / dt)
+        self._kp_list, self._kd_list = self._kp.tolist(), self._kd.tolist()
+        self._caps_arm_q = [float(q_all[i]) for i in self._pd_arm_pos]
+
+    def _refresh_pd_caps(self) -> None:
+        """Recompute the PD caps when an explicit-PD arm joint has moved more than
+        PD_CAP_REFRESH_RAD since they were computed. The effective inertias change with the
+        arm posture: an arm raised sideways leaves the shoulder pitch 7 % of its inertia at the
+        default posture, and gains capped for that one chatter at the step rate (measured with
+        the left arm at 75 deg: 500 Hz, +-900 deg/s at the shoulder, +-18 deg/s at the chest
+        gyro). A still arm costs one comparison per joint and step."""
+        q = self._q_list
+        for i, q0 in zip(self._pd_arm_pos, self._caps_arm_q, strict=True):
+            if abs(q[i] - q0) > PD_CAP_REFRESH_RAD:
+                break
+        else:
+            return
+        M = np.array(pb.calculateMassMatrix(self.robot_id, q, physicsClientId=self._cid))
+        self._set_pd_caps(1.0 / np.diag(np.linalg.inv(M))[6:], self._q_all)
 
     def _read_joints(self) -> None:
         js = pb.getJointStates(self.robot_id, self._movable_idx, physicsClientId=self._cid)
@@ -898,17 +930,30 @@ class World:
     def cycle(self) -> int:
         return self._k
 
-    def set_joint_targets(self, q_rad: np.ndarray) -> None:
+    def set_joint_targets(self, q_rad: np.ndarray, over_steps: int = 1) -> None:
         """Position targets (21,) rad of the bus joints, Fujitsu ID order (hoap3.BUS_JOINTS).
 
-        Applied from the next step() on. Non-bus joints stay at 0. Raises ValueError on a
-        wrong shape or non-finite values (the ServoBank filters bad commands before this).
+        Applied from the next step() on; with ``over_steps`` = n > 1 the servos ramp linearly
+        from their current targets and reach these after n steps (the servo loop runs at the
+        physics rate while a bus cycle spans n steps: the classic profile's 2 ms). A target
+        that jumps once per 2 ms instead shakes the body at 500 Hz, which a sensor sampled every
+        bus cycle aliases into a constant (measured: the accelerometer tilt 2.7 deg off).
+        Non-bus joints stay at 0. Raises ValueError on a wrong shape or non-finite values (the
+        ServoBank filters bad commands before this).
         """
         q = np.asarray(q_rad, dtype=float)
         if q.shape != (hoap3.N_BUS,):
             raise ValueError(f"q_rad: expected shape ({hoap3.N_BUS},), got {q.shape}")
         if not np.isfinite(q).all():
             raise ValueError("q_rad: all values must be finite (rad)")
+        if over_steps > 1:  # step() sets the points of the ramp
+            start = self._targets_all[self._bus_pos_in_movable].copy()
+            self._ramp_targets = [start, q - start, int(over_steps), 0]
+        else:
+            self._ramp_targets = None
+            self._set_bus_targets(q)
+
+    def _set_bus_targets(self, q: np.ndarray) -> None:
         b = self._bus_pos_in_movable
         if (self._targets_all[b] != q).any():  # unchanged targets: no motor update needed
             self._targets_all[b] = q
@@ -917,11 +962,19 @@ class World:
 
     def step(self) -> None:
         """Advance one dt_s: ramp drive to the profile at the new time, servos, physics."""
+        rt = self._ramp_targets
+        if rt is not None:  # set_joint_targets(..., over_steps): the next point of the ramp
+            rt[3] += 1
+            self._set_bus_targets(rt[0] + rt[1] * (rt[3] / rt[2]))
+            if rt[3] >= rt[2]:
+                self._ramp_targets = None
         self._apply_robot_targets()
         self._k += 1
         self._drive_ramp(*self._ramp_target(self._k))
         pb.stepSimulation(physicsClientId=self._cid)
         self._post_step()
+        if self._pd_arm_pos:
+            self._refresh_pd_caps()
 
     # ------------------------------------------------------------------ state
 
@@ -1044,10 +1097,14 @@ class World:
         return self._joint_states()[0].copy()
 
     def sense(self) -> SensorReadings:
-        """Sample every sensor model once (call once per step: the models have state)."""
+        """Sample every sensor model once. The models have state (filters, bias walk): they
+        advance by the simulated time since the last sample (a bus cycle of 2 ms samples every
+        second step; with dt_s there, the 10 Hz gyro filter would act as a 5 Hz one)."""
         q, _ = self._joint_states()
+        dt = max(self._k - self._k_sensed, 1) * self.dt_s
+        self._k_sensed = self._k
         return self.sensors.sample(
-            self.t_s, q, self._omega_imu(), self._accel_true(), self._fsr_true(), self.dt_s
+            self.t_s, q, self._omega_imu(), self._accel_true(), self._fsr_true(), dt
         )
 
     def ramp_state(self) -> tuple[float, float, float, float]:
