@@ -292,23 +292,25 @@ class SlopeEstimator:
         (IMU frame, e.g. from the kinematic model), subtracted before use.
         p_ramp_imu_m: optional IMU position (m, ramp frame) relative to the ramp's tilt pivot
         (about the centre of the feet soles); the lever-arm acceleration of the ramp rotation
-        and of the chest's own motion is then computed here and removed.
+        and of the chest's own motion is then computed here and removed. Give it every cycle
+        (also when accel_mps2 is None): it is differenced over each predicted dt.
         The KF update runs every `accel_update_every` predicted cycles on the window mean.
         """
         R = _as_mat3("R_ramp_imu", R_ramp_imu)
         accepted = False
+        kr_given = False
+        if p_ramp_imu_m is not None:
+            # Every cycle, with or without an accelerometer sample: the finite differences of
+            # the IMU position take the cycle's dt (a 250 Hz accelerometer on a 500 Hz cycle
+            # would otherwise see positions 2 dt apart over one dt: 2x the velocity).
+            pos = _as_vec3("p_ramp_imu_m", p_ramp_imu_m)
+            kr_given = K.lever_accel(pos, True, self.x, self._params, self._mem, self._lk, self._kr)
         if accel_mps2 is not None:
             f = _as_vec3("accel_mps2", accel_mps2)
             if accel_kin_imu_mps2 is None:
                 kin, kin_given = self._zero3, False
             else:
                 kin, kin_given = _as_vec3("accel_kin_imu_mps2", accel_kin_imu_mps2), True
-            kr_given = False
-            if p_ramp_imu_m is not None:
-                pos = _as_vec3("p_ramp_imu_m", p_ramp_imu_m)
-                kr_given = K.lever_accel(
-                    pos, True, self.x, self._params, self._mem, self._lk, self._kr
-                )
             code = K.accel_sample(
                 f, R, kin, kin_given, self._kr, kr_given, self._params, self.x, self._acc_a
             )
