@@ -1,7 +1,8 @@
 """Compiled inner loop of the control law (numba). `controller.law` documents the maths.
 
-Kept beside a readable formulation: `law.py` calls :func:`prioritised_step`; the tests hold it to
-finite differences of the task functions.
+Kept beside a readable formulation: `law.py` calls :func:`prioritised_step` and spells the
+limit handling of :func:`limited_step` out in numpy; the tests hold them to finite differences of
+the task functions and to each other.
 """
 
 from __future__ import annotations
@@ -39,26 +40,39 @@ def prioritised_step(
     foot_gain,
     posture_gain,
     damping,
+    free,  # (n,) bool: joints the tasks may move; the others move at v_fixed
+    v_fixed,  # (n,) rad/s of the joints that are not free (ignored where free)
 ):
-    """Joint velocity (rad/s, controlled joints) of the three prioritised tasks; foot error (m)."""
+    """Joint velocity (rad/s, controlled joints) of the three prioritised tasks; foot error (m).
+
+    Joints that are not ``free`` move at their ``v_fixed`` (a joint held at its limit); the
+    tasks are solved with the free joints for what those leave over."""
     n = idx.size
     k = rows.size
-    J1 = np.empty((6, n))
-    for c in range(n):
-        for r in range(6):
-            J1[r, c] = J_foot_full[r, idx[c]]
+    J1 = np.zeros((6, n))
     Jc = G @ J_com_full
-    J2 = np.empty((k, n))
+    J2 = np.zeros((k, n))
     e2 = np.empty(k)
-    for r in range(k):
-        e2[r] = v_xy[rows[r]]
-        for c in range(n):
-            J2[r, c] = Jc[rows[r], idx[c]]
     e1 = np.empty(6)
     e1[:3] = p_des - p_lf
     e1[3:] = _rot_error(R_des, R_lf)
     foot_err = np.sqrt(e1[0] ** 2 + e1[1] ** 2 + e1[2] ** 2)
     e1 *= foot_gain
+    for r in range(k):
+        e2[r] = v_xy[rows[r]]
+    vf = np.zeros(n)
+    for c in range(n):
+        if free[c]:
+            for r in range(6):
+                J1[r, c] = J_foot_full[r, idx[c]]
+            for r in range(k):
+                J2[r, c] = Jc[rows[r], idx[c]]
+        else:  # its motion is given: the tasks get what it leaves over
+            vf[c] = v_fixed[c]
+            for r in range(6):
+                e1[r] -= J_foot_full[r, idx[c]] * vf[c]
+            for r in range(k):
+                e2[r] -= Jc[rows[r], idx[c]] * vf[c]
     # Priority 1: tiny damping keeps the pseudo-inverse defined when some foot directions are
     # out of reach of the controlled joints (frontal configuration).
     J1p = J1.T @ np.linalg.inv(J1 @ J1.T + 1e-10 * np.eye(6))
@@ -68,16 +82,83 @@ def prioritised_step(
     J2N = J2 @ N1
     G2 = J2N @ J2N.T
     v2 = J2N.T @ np.linalg.solve(G2 + damping * damping * np.eye(k), e2 - J2 @ v1)
-    # Priority 3: posture in the null space of 1 and 2.
+    # Priority 3: posture in the null space of 1 and 2 (free joints only).
     N12 = N1 - J2N.T @ np.linalg.inv(G2 + 1e-12 * np.eye(k)) @ J2N
-    v3 = N12 @ (posture_gain * (q_ref - q_cmd))
-    return v1 + v2 + v3, foot_err
+    pe = np.zeros(n)
+    for c in range(n):
+        if free[c]:
+            pe[c] = posture_gain * (q_ref[c] - q_cmd[c])
+    v3 = N12 @ pe
+    v = v1 + v2 + v3
+    for c in range(n):
+        if not free[c]:
+            v[c] = vf[c]
+    return v, foot_err
+
+
+@njit(cache=True)
+def limited_step(
+    J_foot_full, J_com_full, G, idx, rows, p_lf, R_lf, p_des, R_des, v_xy, q_cmd, q_ref,
+    foot_gain, posture_gain, damping, lo, hi, dt, step_max, approach_s,
+):  # fmt: skip
+    """:func:`prioritised_step` with the joint and rate limits kept inside the task hierarchy.
+
+    A joint may approach a limit at most at (distance to it) / approach_s (a velocity damper:
+    it slows down exponentially instead of stopping dead at the limit, which would jerk the
+    body); one that would go faster is held at that speed and the tasks are solved again
+    without it, so the other joints keep the closed chain of the feet and take over the CoM
+    task (the saturation-in-the-null-space idea of Flacco, De Luca and Khatib, ICRA 2012);
+    clipping the solution joint by joint instead breaks the foot task and the legs fight.
+    approach_s <= dt: the joint moves onto the limit in one step. The rate limit scales the
+    whole step (same direction). Returns (new posture of the controlled joints, foot error m,
+    rate limited, limit held)."""
+    n = idx.size
+    free = np.ones(n, dtype=np.bool_)
+    v_fixed = np.zeros(n)
+    held = False
+    v, foot_err = prioritised_step(
+        J_foot_full, J_com_full, G, idx, rows, p_lf, R_lf, p_des, R_des, v_xy, q_cmd, q_ref,
+        foot_gain, posture_gain, damping, free, v_fixed,
+    )  # fmt: skip
+    tau = max(approach_s, dt)
+    for _ in range(n):
+        worst, over = -1, 0.0
+        for c in range(n):
+            if free[c]:
+                d = max((lo[c] - q_cmd[c]) / tau - v[c], v[c] - (hi[c] - q_cmd[c]) / tau)
+                if d > over:
+                    worst, over = c, d
+        if worst < 0:
+            break
+        held = True
+        free[worst] = False
+        v_lo = (lo[worst] - q_cmd[worst]) / tau
+        v_fixed[worst] = v_lo if v[worst] < v_lo else (hi[worst] - q_cmd[worst]) / tau
+        v, foot_err = prioritised_step(
+            J_foot_full, J_com_full, G, idx, rows, p_lf, R_lf, p_des, R_des, v_xy, q_cmd,
+            q_ref, foot_gain, posture_gain, damping, free, v_fixed,
+        )  # fmt: skip
+    peak = 0.0
+    for c in range(n):
+        peak = max(peak, abs(v[c]) * dt)
+    scale = 1.0
+    if peak > step_max:
+        scale = step_max / peak
+    q_new = np.empty(n)
+    for c in range(n):
+        x = q_cmd[c] + scale * v[c] * dt
+        if x < lo[c] or x > hi[c]:  # only from a start outside the limits, or rounding
+            held = True
+            x = min(max(x, lo[c]), hi[c])
+        q_new[c] = x
+    return q_new, foot_err, scale < 1.0, held
 
 
 # Parameter vector of law_cycle (LawConfig values and the cycle's dt).
 P_COM_GAIN, P_FF, P_POSTURE_GAIN, P_FOOT_GAIN, P_DAMPING = 0, 1, 2, 3, 4
 P_RATE_LIMIT, P_MAX_ERR, P_DT, P_TARGET_GIVEN, P_TX, P_TY = 5, 6, 7, 8, 9, 10
-N_PARAMS = 11
+P_LIMIT_TAU = 11
+N_PARAMS = 12
 # Output vector: target (2), measured projection (2), foot error, rate limited, clamped.
 O_TARGET, O_COM, O_FOOT, O_RATE, O_CLAMP, N_OUT = 0, 2, 4, 5, 6, 7
 
@@ -156,30 +237,18 @@ def law_cycle(
     q_c = np.empty(n)
     for i in range(n):
         q_c[i] = q_cmd[idx[i]]
-    v, foot_err = prioritised_step(
+    q_new, foot_err, rate_limited, held = limited_step(
         J_foot, J_com, G, idx, rows, p_lf, R_lf, p_lf_des, R_lf_des, v_xy, q_c, q_ref_c,
-        prm[P_FOOT_GAIN], prm[P_POSTURE_GAIN], prm[P_DAMPING],
+        prm[P_FOOT_GAIN], prm[P_POSTURE_GAIN], prm[P_DAMPING], lo, hi, prm[P_DT],
+        prm[P_RATE_LIMIT] * prm[P_DT], prm[P_LIMIT_TAU],
     )  # fmt: skip
     out[O_FOOT] = foot_err
-    step_max = prm[P_RATE_LIMIT] * prm[P_DT]
-    rate_limited = False
-    clamped = False
-    finite = True
-    q_new = np.empty(n)
-    for i in range(n):
-        dq = v[i] * prm[P_DT]
-        if abs(dq) > step_max:
-            rate_limited = True
-            dq = step_max if dq > 0 else -step_max
-        x = q_c[i] + dq
-        if x < lo[i] or x > hi[i]:
-            clamped = True
-            x = min(max(x, lo[i]), hi[i])
-        if not np.isfinite(x):
-            finite = False
-        q_new[i] = x
     out[O_RATE] = 1.0 if rate_limited else 0.0
-    out[O_CLAMP] = 1.0 if clamped else 0.0
+    out[O_CLAMP] = 1.0 if held else 0.0
+    finite = True
+    for i in range(n):
+        if not np.isfinite(q_new[i]):
+            finite = False
     if finite:
         for i in range(n):
             q_cmd[idx[i]] = q_new[i]

@@ -11,7 +11,9 @@ Each cycle the law solves three prioritised tasks on the commanded posture:
 2. the gravity projection of the CoM tracks the target (damped least squares on the horizontal
    rows of the projected CoM Jacobian), in the null space of 1;
 3. a posture task pulls towards the reference posture, in the null space of 1 and 2.
-Joint limits (with a margin) and rate limits are enforced on the result.
+Joint limits (with a margin) are kept inside the hierarchy: a joint that would cross one is held
+at it and the tasks are solved again without it (so the feet stay a closed chain and the other
+joints take over the CoM task); the rate limit scales the whole step.
 """
 
 from __future__ import annotations
@@ -42,6 +44,11 @@ class LawConfig:
     damping_m: float = 0.01
     rate_limit_radps: float = 2.0
     limit_margin_rad: float = float(np.deg2rad(2.0))
+    #: A joint approaches its limit (with the margin) at most at distance / this (s): it slows
+    #: down exponentially instead of stopping dead there (measured on classic at +-15 deg: the
+    #: legs hitting their hip-roll limit at full speed jerked the chest, and the slope estimate
+    #: jumped 3 deg). 0: straight onto the limit.
+    limit_approach_s: float = 0.1
     max_com_error_m: float = 0.03
     #: "full3d" tracks both horizontal axes; "frontal" tracks only the lateral (y) axis.
     mode: str = "full3d"
@@ -110,6 +117,7 @@ class ComProjectionLaw:
         self._prm[K.P_DAMPING] = c.damping_m
         self._prm[K.P_RATE_LIMIT] = c.rate_limit_radps
         self._prm[K.P_MAX_ERR] = c.max_com_error_m
+        self._prm[K.P_LIMIT_TAU] = c.limit_approach_s
         if c.target_xy_m is not None:
             self._prm[K.P_TARGET_GIVEN] = 1.0
             self._prm[K.P_TX], self._prm[K.P_TY] = (float(v) for v in c.target_xy_m)
@@ -228,29 +236,32 @@ class ComProjectionLaw:
         R_lf, p_lf = sesc.frame_placement(m, self.data, self.lfoot)
         J_foot = sesc.frame_jacobian(m, self.data, self.lfoot)
         J_com = sesc.com_jacobian(m, self.data, q)
-        v, foot_err = prioritised_step(
-            J_foot,
-            J_com,
-            G,
-            idx,
-            self._rows,
-            p_lf,
-            R_lf,
-            self.p_lf_des,
-            self.R_lf_des,
-            cfg.com_gain_per_s * err + ff,
-            q[idx],
-            self.q_ref_full[idx],
-            cfg.foot_gain_per_s,
-            cfg.posture_gain_per_s,
-            cfg.damping_m,
-        )
-        dq = v * dt_s
+        args = (J_foot, J_com, G, idx, self._rows, p_lf, R_lf, self.p_lf_des, self.R_lf_des)
+        gains = (cfg.foot_gain_per_s, cfg.posture_gain_per_s, cfg.damping_m)
+        v_task = cfg.com_gain_per_s * err + ff
+        q_c, q_ref = q[idx].copy(), self.q_ref_full[idx]
+        # Limits inside the hierarchy: a joint may approach a limit at most at distance / tau;
+        # one that would go faster is held at that speed and the tasks are solved again with
+        # the others (see _kernels.limited_step).
+        free = np.ones(idx.size, dtype=bool)
+        v_fixed = np.zeros(idx.size)
+        v, foot_err = prioritised_step(*args, v_task, q_c, q_ref, *gains, free, v_fixed)
+        tau = max(cfg.limit_approach_s, dt_s)
+        for _ in range(idx.size):
+            v_lo, v_hi = (self.lo - q_c) / tau, (self.hi - q_c) / tau
+            over = np.where(free, np.maximum(v_lo - v, v - v_hi), 0.0)
+            if not np.any(over > 0.0):
+                break
+            j = int(np.argmax(over))
+            free[j] = False
+            v_fixed[j] = v_lo[j] if v[j] < v_lo[j] else v_hi[j]
+            v, foot_err = prioritised_step(*args, v_task, q_c, q_ref, *gains, free, v_fixed)
+        # Rate limit: scale the whole step (its direction keeps the feet's closed chain).
+        peak = float(np.max(np.abs(v))) * dt_s
         step_max = cfg.rate_limit_radps * dt_s
-        rate_limited = bool(np.any(np.abs(dq) > step_max))
-        dq = np.clip(dq, -step_max, step_max)
-        q_new = q[idx] + dq
-        clamped = bool(np.any((q_new < self.lo) | (q_new > self.hi)))
+        rate_limited = peak > step_max
+        q_new = q_c + v * dt_s * (step_max / peak if rate_limited else 1.0)
+        clamped = bool(not free.all() or np.any((q_new < self.lo) | (q_new > self.hi)))
         q_new = np.clip(q_new, self.lo, self.hi)
         if not np.all(np.isfinite(q_new)):
             q_new = q[idx].copy()

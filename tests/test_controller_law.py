@@ -176,3 +176,90 @@ def test_compiled_step_equals_the_numpy_reference(mode):
         assert (x.rate_limited, x.limit_clamped) == (y.rate_limited, y.limit_clamped)
         saw_rate_limit |= x.rate_limited
     assert saw_rate_limit
+
+
+def _projection_error_y(core, q_full: np.ndarray, A0: np.ndarray) -> float:
+    """Lateral CoM projection error (m) of posture q_full: target minus projected CoM."""
+    G = A0 @ core.R_ramp_foot
+    return float(core.law.target_xy(A0)[1] - (G @ core.model.com(q_full))[1])
+
+
+def _frontal_core():
+    core, q_bus = make_core(LawConfig(mode="frontal"), joints=FRONTAL_JOINTS)
+    return core, core.law.q_cmd_full.copy()
+
+
+def test_frontal_limits_keep_the_closed_chain_and_reach_the_best_posture():
+    """At 15 deg of roll the 6 frontal joints cannot centre the CoM (the hip-roll limits stop
+    the legs' sideways lean): the law must hold the limits, keep the feet a closed chain, and
+    end at the best reachable posture, found here by brute force over the legs' one closed-
+    chain motion (hips -a, ankles +a) and the two shoulder rolls."""
+    core, q0 = _frontal_core()
+    A0 = ramp_rotation(np.radians(15.0), 0.0)
+    law = core.law
+    q = q0.copy()
+    saw_limit = False
+    for _ in range(6000):
+        out = law.step(q, A0, 0.002)
+        q[core.bus_idx] = out.q_cmd_rad
+        saw_limit |= out.limit_clamped
+        assert out.foot_error_m < 1e-5  # the legs never fight
+    assert saw_limit
+    assert np.all(out.q_cmd_rad >= law.lo - 1e-12) and np.all(out.q_cmd_rad <= law.hi + 1e-12)
+    # Brute force (bus order: R hip, R ankle, R shoulder, L hip, L ankle, L shoulder).
+    lo, hi = law.lo, law.hi
+    a_max = min(-lo[0], hi[1], -lo[3], hi[4])
+    best = np.inf
+    for a in np.linspace(0.0, a_max, 40):
+        for r_sh in np.linspace(lo[2], hi[2], 10):
+            for l_sh in np.linspace(lo[5], hi[5], 30):
+                qb = q0.copy()
+                qb[core.bus_idx] = [-a, a, r_sh, -a, a, l_sh]
+                best = min(best, abs(_projection_error_y(core, qb, A0)))
+    reached = abs(_projection_error_y(core, q, A0))
+    assert best > 0.015  # the centre is out of reach at 15 deg (docs/results.md)
+    assert reached <= best + 0.5e-3
+
+
+def test_frontal_law_centres_the_com_where_the_joints_reach():
+    core, q0 = _frontal_core()
+    A0 = ramp_rotation(np.radians(10.0), 0.0)
+    q = q0.copy()
+    for _ in range(4000):
+        out = core.law.step(q, A0, 0.002)
+        q[core.bus_idx] = out.q_cmd_rad
+    assert abs(_projection_error_y(core, q, A0)) < 1e-3
+    assert out.foot_error_m < 1e-5
+
+
+def test_joints_slow_down_before_their_limits():
+    """The velocity damper: no joint approaches a limit faster than distance / approach_s."""
+    cfg = LawConfig(mode="frontal", limit_approach_s=0.1)
+    core, _ = make_core(cfg, joints=FRONTAL_JOINTS)
+    A0 = ramp_rotation(np.radians(20.0), 0.0)
+    q = core.law.q_cmd_full.copy()
+    lo, hi = core.law.lo, core.law.hi
+    for _ in range(3000):
+        prev = q[core.bus_idx].copy()
+        out = core.law.step(q, A0, 0.002)
+        v = (out.q_cmd_rad - prev) / 0.002
+        assert np.all(v <= (hi - prev) / 0.1 + 1e-9) and np.all(v >= (lo - prev) / 0.1 - 1e-9)
+        q[core.bus_idx] = out.q_cmd_rad
+
+
+def test_compiled_step_equals_the_reference_through_the_limits():
+    """law.step against law.step_reference while joints are held at their limits."""
+    cfg = LawConfig(mode="frontal")
+    a, _ = make_core(cfg, joints=FRONTAL_JOINTS)
+    b, _ = make_core(cfg, joints=FRONTAL_JOINTS)
+    rng = np.random.default_rng(3)
+    A0 = ramp_rotation(np.radians(18.0), 0.0)
+    held = 0
+    for _ in range(250):  # 10 ms steps: the legs reach their limits in about 80
+        qm = a.law.q_cmd_full + rng.normal(0.0, 0.002, a.law.q_cmd_full.size)
+        x = a.law.step(qm, A0, 0.01)
+        y = b.law.step_reference(qm, A0, 0.01)
+        np.testing.assert_allclose(x.q_cmd_rad, y.q_cmd_rad, rtol=0, atol=1e-11)
+        assert (x.rate_limited, x.limit_clamped) == (y.rate_limited, y.limit_clamped)
+        held += x.limit_clamped
+    assert held > 50
