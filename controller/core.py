@@ -39,6 +39,8 @@ class CoreConfig:
     bus_joints: tuple[str, ...]
     variant: str = "sesc-kf"
     law: LawConfig = LawConfig()
+    #: The slope estimator's configuration (sesc-kf); None: its defaults.
+    estimator: estimator.EstimatorConfig | None = None
     root_frame: str = "R_FOOT"
     left_foot: str = "L_FOOT"
     imu_frame: str = "CHEST"
@@ -147,7 +149,9 @@ class ControllerCore:
         self._imu_offset = np.asarray(config.imu_offset_m, dtype=float)
         self._pivot_foot = np.zeros(3)
         self.slope_source = slope_source
-        self.estimator = estimator.SlopeEstimator() if config.variant == "sesc-kf" else None
+        self.estimator = (
+            estimator.SlopeEstimator(config.estimator) if config.variant == "sesc-kf" else None
+        )
         self.law: ComProjectionLaw | None = None
         #: The estimator's output of the last cycle (sesc-kf only), for recording.
         self.last_estimate = None
