@@ -103,14 +103,46 @@ def within_pct(a: float | None, b: float | None, pct: float, floor: float) -> bo
     return abs(a - b) <= max(abs(b) * pct / 100.0, floor)
 
 
+PROFILE_TITLES = {
+    "fd": "CAN FD profile (`fd`): 21 joints, 1 ms cycle, roll and pitch",
+    "classic": "classic CAN profile (`classic`): the paper's 6 frontal-plane joints, 2 ms cycle",
+}
+PAGE_TITLE = "# Results: the four controllers on the same ramp"
+
+
+def _markers(profile: str) -> tuple[str, str]:
+    return (
+        f"<!-- hil compare --profile {profile}: generated, do not edit -->",
+        f"<!-- end hil compare --profile {profile} -->",
+    )
+
+
+def update_page(old: str, profile: str, section: str) -> str:
+    """The results page ``old`` with ``profile``'s generated section replaced by ``section``
+    (appended if the page has none); the other profiles' sections and the text around them
+    are kept."""
+    start, end = _markers(profile)
+    block = f"{start}\n{section.rstrip()}\n{end}"
+    if start in old and end in old and old.index(start) < old.index(end):
+        a, b = old.index(start), old.index(end) + len(end)
+        return old[:a] + block + old[b:]
+    head = old.rstrip() if old.strip() else PAGE_TITLE
+    return f"{head}\n\n{block}\n"
+
+
 def markdown(moving: dict[str, dict], limits: dict[str, dict], base: RunConfig, cmd: str) -> str:
-    """The results page (docs/results.md)."""
+    """The generated section of one profile on the results page (docs/results.md)."""
+    from robot_emu.ramp import resolve_ramp_spec
+
+    spec = resolve_ramp_spec(base.ramp, base.profile)
+    ramp = f"`{base.ramp}` (`{spec}`)" if spec != base.ramp else f"`{spec}`"
+    mode = "strict lockstep" if getattr(base, "strict_lockstep", False) else "lockstep"
     lines = [
-        "# Results: the four controllers on the same ramp",
+        f"## {PROFILE_TITLES.get(base.profile, base.profile)}",
         "",
-        f"Produced by `{cmd}` (seed {base.seed}, profile {base.profile}, lockstep).",
+        f"Produced by `{cmd}` (seed {base.seed}, profile {base.profile}, {mode}).",
         "",
-        f"## Moving ramp `{base.ramp}`, {base.duration_s:g} s",
+        f"### Moving ramp {ramp}, {base.duration_s:g} s",
         "",
         "| controller | " + " | ".join(f"{t} [{u}]" if u else t for _, t, u in METRICS) + " |",
         "|---|" + "---|" * len(METRICS),
@@ -131,7 +163,7 @@ def markdown(moving: dict[str, dict], limits: dict[str, dict], base: RunConfig, 
     if cols:
         lines += [
             "",
-            "## Largest static slope survived (deg, bisection)",
+            "### Largest static slope survived (deg, bisection)",
             "",
             "| controller | " + " | ".join(cols) + " |",
             "|---|" + "---|" * len(cols),

@@ -27,6 +27,7 @@ class RunConfig:
     """One end-to-end run. Durations in s."""
 
     duration_s: float = 30.0
+    #: "default": the profile's default ramp (robot_emu.ramp.DEFAULT_RAMP_SPECS)
     ramp: str = "default"
     seed: int = 0
     bus: str = canlink.DEFAULT_BUS_SPEC
@@ -167,19 +168,37 @@ def _controller_main(cfg: dict, out_dir: str, cell, ready, rec=None, inject=None
         json.dump(summary, f)
 
 
+def pitch_warning(ramp: str, profile: str, duration_s: float, seed: int = 0) -> str | None:
+    """The one-line warning for a ramp that pitches on a profile whose joints cannot balance
+    pitch (classic: the 6 frontal-plane roll joints), or None. ``ramp`` may be "default"."""
+    from robot_emu.ramp import PITCH_TOLERANCE_DEG, max_pitch_deg, parse_ramp, resolve_ramp_spec
+
+    if profile != "classic":
+        return None
+    spec = resolve_ramp_spec(ramp, profile)
+    peak = max_pitch_deg(parse_ramp(spec, seed=seed), duration_s)
+    if peak <= PITCH_TOLERANCE_DEG:
+        return None
+    return (
+        f"ramp {spec!r} pitches up to {peak:.3g} deg: the classic profile's 6 roll joints do "
+        "not control pitch, so the robot may fall (a roll-only ramp: --ramp default)"
+    )
+
+
 def node_configs(cfg, *, realtime: bool = False, gui: bool = False) -> tuple[dict, dict]:
     """(EmulatorConfig kwargs, ControllerConfig kwargs) of a run or soak configuration ``cfg``
     (anything with bus, profile, duration_s, ramp, seed, controller, lockstep_timeout_s, law,
-    world and secoc_key)."""
+    world and secoc_key). The ramp "default" becomes the profile's default ramp."""
     from robot_emu import HOAP3_URDF
     from robot_emu.hoap3 import DEFAULT_POSTURE_RAD
+    from robot_emu.ramp import resolve_ramp_spec
 
     emu_cfg = {
         "bus": cfg.bus,
         "profile": cfg.profile,
         "mode": "realtime" if realtime else "lockstep",
         "duration_s": cfg.duration_s,
-        "ramp": cfg.ramp,
+        "ramp": resolve_ramp_spec(cfg.ramp, cfg.profile),
         "seed": cfg.seed,
         "gui": gui,
         "lockstep_timeout_s": cfg.lockstep_timeout_s,
@@ -256,7 +275,7 @@ def validate(cfg: RunConfig) -> None:
             f"lockstep timeout {cfg.lockstep_timeout_s!r}: accepted is 0 < seconds <= 10"
         )
     if cfg.ramp != "default":
-        parse_ramp(cfg.ramp, seed=cfg.seed)
+        parse_ramp(cfg.ramp, seed=cfg.seed)  # the profiles' default ramps are parsed at import
     if cfg.wire_timing is not None:
         check_wire_timing(cfg.wire_timing, realtime=bool(getattr(cfg, "realtime", False)))
     if getattr(cfg, "strict_lockstep", False) and getattr(cfg, "realtime", False):
@@ -410,6 +429,7 @@ def run(
     }
     out["controller"] = cfg.controller
     out["ramp"] = cfg.ramp
+    out["ramp_spec"] = emu_cfg["ramp"]
     out["seed"] = cfg.seed
     out["profile"] = cfg.profile
     out["mode"] = emu_cfg["mode"]

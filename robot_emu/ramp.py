@@ -473,4 +473,38 @@ DEFAULT_RAMP: RampProfile = parse_ramp(DEFAULT_RAMP_SPEC)
 """Roll and pitch together up to +-15 deg (roll period 12 s, pitch period 10 s, pitch half a
 cycle out of phase), peak rate 9.4 deg/s, 1 s smooth ramp-in from rest."""
 
+CLASSIC_RAMP_SPEC = "sine:roll_amp=15,pitch_amp=0,roll_period=12,ramp_in=1"
+"""The paper's frontal-plane experiment (its Fig. 13): the ground leans sideways only, +-15 deg.
+The roll half of DEFAULT_RAMP_SPEC (period 12 s, peak rate 7.9 deg/s, 1 s ramp-in): the 6 roll
+joints of the classic profile move the CoM sideways only, so a pitching ramp cannot be balanced
+by them."""
+
+#: The default ramp of each wire profile: one its controller's joints can balance.
+DEFAULT_RAMP_SPECS: dict[str, str] = {"fd": DEFAULT_RAMP_SPEC, "classic": CLASSIC_RAMP_SPEC}
+
+#: Pitch (deg) above which a ramp counts as pitching (see ``max_pitch_deg``).
+PITCH_TOLERANCE_DEG = 0.05
+
+
+def default_ramp_spec(profile: str) -> str:
+    """The spec of ``profile``'s default ramp ('fd' or 'classic')."""
+    try:
+        return DEFAULT_RAMP_SPECS[profile]
+    except KeyError:
+        raise RampSpecError(
+            f"profile {profile!r}: accepted are {', '.join(DEFAULT_RAMP_SPECS)}"
+        ) from None
+
+
+def resolve_ramp_spec(spec: str, profile: str) -> str:
+    """``spec``, with ``"default"`` replaced by the profile's default ramp spec."""
+    return default_ramp_spec(profile) if spec.strip() == "default" else spec
+
+
+def max_pitch_deg(profile: RampProfile, duration_s: float) -> float:
+    """Largest |pitch| (deg) of ``profile`` over [0, duration_s], sampled every 10 ms."""
+    t = np.arange(0.0, max(float(duration_s), 0.0) + 0.01, 0.01)
+    return float(np.max(np.abs(profile.evaluate(t)[1]))) / _D
+
+
 LEVEL_RAMP: RampProfile = parse_ramp("constant:roll=0,pitch=0")

@@ -13,10 +13,15 @@ EXAMPLES = """examples:
   hil compare --duration 20 --no-static         # moving ramp only
   hil compare --controllers sesc-kf,none --axes pitch --tolerance 2
   hil compare --out docs/results.md --plot docs/results.png --json
+  hil compare --profile classic                 # the paper's 6 roll joints, its roll-only ramp
+
+Each profile has its own section of the results page (--out): a run replaces that section and
+keeps the rest of the page.
 
 The static-slope search raises the ramp smoothly (<= 4 deg/s mean) on one axis, holds it 3 s,
-and bisects the largest slope the robot survives: roll (symmetric) and both signs of pitch. It
-takes one run per step: about 4-5 steps x 3 x controllers.
+and bisects the largest slope the robot survives: roll (symmetric) and both signs of pitch (on
+classic roll only: its joints do not control pitch). It takes one run per step: about 4-5 steps
+x 3 x controllers.
 """
 
 
@@ -31,7 +36,24 @@ def register(sub) -> None:
         epilog=EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--ramp", default="default", metavar="PROFILE", help="moving-ramp profile")
+    p.add_argument(
+        "--ramp",
+        default="default",
+        metavar="PROFILE",
+        help="moving-ramp profile (default: the wire profile's default ramp)",
+    )
+    p.add_argument(
+        "--profile",
+        default="fd",
+        choices=("fd", "classic"),
+        help="wire profile: CAN FD with 21 joints, or classic CAN with 6 (default fd)",
+    )
+    p.add_argument(
+        "--strict-lockstep",
+        action="store_true",
+        help="zero-delay lockstep: each command acts in the cycle it answers (default: one "
+        "cycle later, as on a bus; see hil run --help)",
+    )
     p.add_argument(
         "--duration",
         type=duration_arg,
@@ -49,9 +71,9 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--axes",
-        default="roll,pitch",
+        default=None,
         metavar="LIST",
-        help="axes for the static search (default roll,pitch)",
+        help="axes for the static search (default roll,pitch; classic: roll)",
     )
     p.add_argument(
         "--tolerance",
@@ -75,9 +97,9 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--plot",
-        default="docs/results.png",
+        default=None,
         metavar="FILE",
-        help="PNG image (default docs/results.png)",
+        help="PNG image (default docs/results.png; classic: docs/results_classic.png)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
@@ -88,7 +110,7 @@ def run(args) -> int:
 
     from hil import compare
     from hil.errors import UserError
-    from hil.runner import RunConfig, validate
+    from hil.runner import RunConfig
     from hil.runner import run as run_one
 
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
@@ -97,13 +119,26 @@ def run(args) -> int:
         raise UserError(
             f"--controllers {args.controllers!r}: accepted are {', '.join(compare.CONTROLLERS)}"
         )
-    axes = [a.strip() for a in args.axes.split(",") if a.strip()]
+    axes_text = args.axes or ("roll" if args.profile == "classic" else "roll,pitch")
+    axes = [a.strip() for a in axes_text.split(",") if a.strip()]
     if not axes or any(a not in ("roll", "pitch") for a in axes):
-        raise UserError(f"--axes {args.axes!r}: accepted are roll, pitch")
+        raise UserError(f"--axes {axes_text!r}: accepted are roll, pitch")
     if not 0.05 <= args.tolerance <= 10:
         raise UserError(f"--tolerance {args.tolerance}: accepted 0.05..10 deg")
-    base = RunConfig(duration_s=args.duration, ramp=args.ramp, seed=args.seed, bus=args.bus)
-    validate(base)
+    plot_path = args.plot or (
+        "docs/results.png" if args.profile == "fd" else f"docs/results_{args.profile}.png"
+    )
+    base = RunConfig(
+        duration_s=args.duration,
+        ramp=args.ramp,
+        seed=args.seed,
+        bus=args.bus,
+        profile=args.profile,
+        strict_lockstep=args.strict_lockstep,
+    )
+    from hil.commands.run import warn_pitch
+
+    warn_pitch("compare", base)
     static_names = names
     if args.static_controllers:
         static_names = [c.strip() for c in args.static_controllers.split(",") if c.strip()]
@@ -119,10 +154,16 @@ def run(args) -> int:
     def save() -> None:
         """Write what is known so far: a long search keeps its finished parts."""
         try:
+            try:
+                with open(args.out) as f:
+                    page = f.read()
+            except FileNotFoundError:
+                page = ""
+            section = compare.markdown(moving, limits, base, cmd)
             with open(args.out, "w") as f:
-                f.write(compare.markdown(moving, limits, base, cmd))
+                f.write(compare.update_page(page, base.profile, section))
             if moving:
-                compare.plot(moving, limits, args.plot)
+                compare.plot(moving, limits, plot_path)
         except OSError as exc:
             raise UserError(
                 f"--out/--plot: cannot write ({exc.strerror}: {exc.filename})"

@@ -20,6 +20,7 @@ EXAMPLES = """examples:
   hil run --no-log --json                   # no MCAP log (default: one in logs/)
   hil run --wire-timing --wire-data-bitrate 2e6   # an overloaded FD bus: late commands
   hil run --strict-lockstep --duration 60   # zero-delay lockstep (no actuation delay)
+  hil run --profile classic                 # classic CAN, 6 roll joints, roll-only ramp +-15 deg
 
 exit status: 0 if the robot stayed up, 1 if it fell, 2 on bad input.
 """
@@ -49,8 +50,8 @@ def register(sub) -> None:
         "--ramp",
         default="default",
         metavar="PROFILE",
-        help="ramp profile spec, e.g. sine:amp=15,period=10 (default: roll and pitch "
-        "together up to +-15 deg)",
+        help="ramp profile spec, e.g. sine:amp=15,period=10 (default: the profile's: fd roll "
+        "and pitch together up to +-15 deg, classic roll only +-15 deg)",
     )
     p.add_argument("--seed", type=seed_arg, default=0, metavar="N", help="seed (default 0)")
     p.add_argument(
@@ -247,7 +248,7 @@ def config_from_args(args) -> object:
 def print_table(out: dict, file=sys.stdout) -> None:
     rows = [
         ("controller", out["controller"]),
-        ("ramp", out["ramp"]),
+        ("ramp", out.get("ramp_spec") or out["ramp"]),
         ("fell", out["fell"]),
         ("sim time [s]", out["sim_time_s"]),
         ("wall time [s]", out["wall_time_s"]),
@@ -272,10 +273,21 @@ def print_table(out: dict, file=sys.stdout) -> None:
         print(f"{k:<{width}}  {v}", file=file)
 
 
+def warn_pitch(command: str, cfg, file=sys.stderr) -> None:
+    """Print the one-line warning of a pitching ramp on the classic profile, if any."""
+    from hil.runner import pitch_warning, validate
+
+    validate(cfg)
+    msg = pitch_warning(cfg.ramp, cfg.profile, cfg.duration_s, cfg.seed)
+    if msg:
+        print(f"hil {command}: warning: {msg}", file=file, flush=True)
+
+
 def run(args) -> int:
     from hil import runner
 
     cfg = config_from_args(args)
+    warn_pitch("run", cfg)
     log = log_path_from_args(args, "run")
     out = runner.run(
         cfg, show_progress=not args.json, log_path=log, log_rollover_min=args.log_rollover or None

@@ -17,6 +17,7 @@ EXAMPLES = """examples:
   hil soak --duration 60 --no-log
   hil soak --duration 60 --wire-timing        # frames take their wire time (ID arbitration)
   hil soak --duration 1h --strict-lockstep    # zero-delay lockstep (the nodes take turns)
+  hil soak --profile classic --duration 20    # classic CAN, its roll-only ramp
 
 criteria (one JUnit testcase each): never_fell, com_error, slope_error, frames_reconciled,
 fault_responses, no_crash_no_hang, log_intact. Bounds are in the plan's [criteria] table.
@@ -43,7 +44,18 @@ def register(sub) -> None:
         metavar="D",
         help="simulated time: seconds or with a unit (90, 30m, 2h) (default 60)",
     )
-    p.add_argument("--ramp", default="default", metavar="PROFILE", help="ramp profile spec")
+    p.add_argument(
+        "--ramp",
+        default="default",
+        metavar="PROFILE",
+        help="ramp profile spec (default: the wire profile's default ramp)",
+    )
+    p.add_argument(
+        "--profile",
+        default="fd",
+        choices=("fd", "classic"),
+        help="wire profile: CAN FD with 21 joints, or classic CAN with 6 (default fd)",
+    )
     p.add_argument(
         "--faults",
         default="default",
@@ -134,11 +146,19 @@ def print_table(rep: dict, file=sys.stdout) -> None:
 
 
 def run(args) -> int:
-    from hil.commands.run import log_path_from_args, wire_from_args
+    from hil.commands.run import log_path_from_args, warn_pitch, wire_from_args
     from hil.faultplan import load_plan
+    from hil.runner import RunConfig
     from hil.soak import SoakConfig, junit_xml, run_soak
 
     duration = parse_duration(args.duration)
+    warn_pitch(
+        "soak",
+        RunConfig(
+            duration_s=duration, ramp=args.ramp, seed=args.seed, profile=args.profile,
+            bus=args.bus,
+        ),
+    )  # fmt: skip
     plan = load_plan(args.faults)
     cfg = SoakConfig(
         duration_s=duration,
@@ -152,6 +172,7 @@ def run(args) -> int:
         wire_timing=wire_from_args(args),
         strict_lockstep=args.strict_lockstep,
         pipeline=args.pipeline,
+        profile=args.profile,
     )
     log = log_path_from_args(args, "soak")
     rep = run_soak(
