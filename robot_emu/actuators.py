@@ -16,7 +16,8 @@ kp <= 0.5 I/dt^2, kd <= 0.5 I/dt (I: the joint's effective inertia from the floa
 matrix at the default posture: ~1e-3 kg m^2 at the ankles). In stance the leg joints move the
 whole body (~0.6 kg m^2 about the ankles), so the capped kd leaves a 2 Hz body sway with a
 damping ratio below 0.1 (measured: +-0.03 rad/s trunk rate after 3 s in "pd" mode, 0.0006 rad/s
-in "hybrid"). The arms and hobby servos only move their own light links, where the PD is fine.
+in "hybrid"). The arms and hobby servos only move their own light links, where the PD is fine
+as long as its caps follow the arm's posture (robot_emu/world.py recomputes them as it moves).
 """
 
 from __future__ import annotations
