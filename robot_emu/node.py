@@ -129,8 +129,8 @@ class EmulatorNode:
         # Joints of the profile within the robot's 21 motor joints (classic carries 6).
         self._bus_idx = np.array([names.index(j) for j in self.bus_joints], dtype=np.intp)
         self.counts_per_rad = hoap3.COUNTS_PER_RAD
-        self.servos = ServoBank(
-            ServoConfig(timeout_s=config.servo_timeout_s),
+        self.servos = ServoBank(  # cycle_s: commands are stamped in bus cycles (classic: 2 ms)
+            ServoConfig(timeout_s=config.servo_timeout_s, cycle_s=self.contract.cycle_s),
             initial_target_rad=hoap3.DEFAULT_POSTURE_BUS_RAD,
         )
         # Joints the profile does not carry keep their default posture.

@@ -215,3 +215,23 @@ def test_short_classic_run_on_the_frontal_ramp_stands():
     # at 15 deg the joints' reach leaves ~20 mm (tests/test_controller_law.py), the oracle too
     assert out["com_error_max_mm"] < 25.0
     assert out["stability_margin_min_mm"] > 30.0
+
+
+def test_classic_servos_do_not_time_out_on_a_2_ms_cycle():
+    """The servo bank stamps commands in bus cycles: on classic a cycle is 2 ms, and stamping
+    cycle k at k ms made every command look stale after 40 ms (servo_hold set every cycle)."""
+    import canlink
+    from robot_emu.node import EmulatorConfig, EmulatorNode
+
+    node = EmulatorNode(EmulatorConfig(profile="classic", bus="virtual:classic-servo-test"))
+    try:
+        q = np.asarray(hoap3.DEFAULT_POSTURE_BUS_RAD, dtype=float)
+        dt = canlink.load_contract(profile="classic").cycle_s
+        for k in range(100):  # one command per cycle
+            node.servos.command(q, k)
+            node.servos.tick(k * dt)
+            assert not node.servos.hold, k
+        node.servos.tick(100 * dt + 0.021)  # and a real silence still holds
+        assert node.servos.hold
+    finally:
+        node.close()
