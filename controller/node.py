@@ -145,6 +145,8 @@ class ControllerNode:
         self._warmup_left = int(round(config.warmup_s / self.contract.cycle_s))
         self._warmup_q: np.ndarray | None = None
         self._stop = False
+        #: First error the bus raised (one line), or None; the node stops serving.
+        self.bus_error: str | None = None
         #: Optional hook ``on_cycle(result, compute_us, core)`` after each command is sent
         #: (recording taps here: ``core.last_estimate``, ``core.law``; keep it cheap).
         self.on_cycle: Callable[..., None] | None = None
@@ -161,9 +163,18 @@ class ControllerNode:
                 res.cycle, res.state, res.flags, int(min(max(compute_us, 0), 65535))
             )
         )
-        for m in msgs:
-            self.bus.send(m)
+        try:
+            for m in msgs:
+                self.bus.send(m)
+        except can.CanError as exc:  # e.g. SocketCAN interface down: stop serving
+            self._bus_failed(exc)
+            return
         self.stats.commands_sent += 1
+
+    def _bus_failed(self, exc: can.CanError) -> None:
+        if self.bus_error is None:
+            self.bus_error = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        self._stop = True
 
     def _on_sensors(self, pkt: canlink.SensorPacket, t0: int) -> None:
         """Run the cycle; ``t0`` (perf_counter_ns) is when its last frame began decoding."""
@@ -221,7 +232,11 @@ class ControllerNode:
     def _serve(self) -> dict:
         last_rx = time.monotonic()
         while not self._stop:
-            msg = self.bus.recv(timeout=0.05)
+            try:
+                msg = self.bus.recv(timeout=0.05)
+            except can.CanError as exc:
+                self._bus_failed(exc)
+                break
             now = time.monotonic()
             if msg is None:
                 if now - last_rx > self.cfg.idle_timeout_s and self.stats.frames_received:
@@ -262,6 +277,7 @@ class ControllerNode:
             "cycle_time_p99_us": p(99),
             "cycle_time_max_us": float(ct.max()) if ct.size else None,
             "rt_scheduling": self.stats.rt_scheduling,
+            "bus_error": self.bus_error,
         }
 
     def close(self) -> None:

@@ -444,4 +444,13 @@ def run(
         out["log"] = res["paths"][0]
         if len(res["paths"]) > 1:
             out["log_files"] = res["paths"]
+    # A bus that failed (e.g. SocketCAN interface down) stopped the nodes: say so in one line,
+    # after the log is closed, so what was recorded up to then stays readable.
+    bus_error = emu_sum.get("bus_error") or (ctrl_sum or {}).get("bus_error")
+    if bus_error:
+        kept = f"; log up to then: {out['log']}" if out.get("log") else ""
+        raise UserError(
+            f"bus {cfg.bus} failed at {out['sim_time_s']:.3f} s of {cfg.duration_s:g} s "
+            f"simulated ({bus_error}); the run stopped{kept}"
+        )
     return out

@@ -149,6 +149,8 @@ class EmulatorNode:
         self.stats = EmulatorStats()
         self.trace = EmulatorTrace()
         self._stop = False
+        #: First error the bus raised (one line), or None; the run stops after that cycle.
+        self.bus_error: str | None = None
         self._missed_in_row = 0
         self._early: canlink.CommandPacket | None = None  # pipelined: next cycle's command
         #: Optional hook ``on_truth(cycle, truth)`` (orchestration only; never on the bus).
@@ -158,10 +160,30 @@ class EmulatorNode:
         self.on_cycle: Callable[..., None] | None = None
 
     # -- bus helpers ----------------------------------------------------------------------
+    def _bus_failed(self, exc: can.CanError) -> None:
+        """The bus raised (e.g. SocketCAN interface down): note it and end the run."""
+        if self.bus_error is None:
+            self.bus_error = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        self._stop = True
+
+    def _bus_call(self, fn: Callable, *args):
+        """``fn(*args)`` (a receive loop), or None once the bus has failed (noted)."""
+        if self.bus_error is not None:  # nothing more will come: never wait for it
+            return None
+        try:
+            return fn(*args)
+        except can.CanError as exc:
+            self._bus_failed(exc)
+            return None
+
     def _send(self, msgs: list[can.Message]) -> None:
         send = self.bus.send
-        for msg in msgs:
-            send(msg)
+        try:
+            for msg in msgs:
+                send(msg)
+        except can.CanError as exc:
+            self._bus_failed(exc)
+            return
         self.stats.frames_sent += len(msgs)
 
     def _handle(self, msg: can.Message, cycle: int) -> canlink.CommandPacket | None:
@@ -236,14 +258,14 @@ class EmulatorNode:
         lockstep until it arrives (or the lockstep timeout)."""
         cfg, stats = self.cfg, self.stats
         if cfg.mode == "realtime":
-            cmd = self._until_tick(cycle, tick_s)
+            cmd = self._bus_call(self._until_tick, cycle, tick_s)
             if cmd is None:
                 stats.deadline_misses += 1
             return cmd
         wait = cfg.lockstep_timeout_s if stats.connected else cfg.connect_timeout_s
         if self._missed_in_row >= cfg.missed_before_fast:
             wait = min(wait, cfg.lost_timeout_s)  # the controller is gone, not slow
-        cmd = self._wait_command(cycle, wait)
+        cmd = self._bus_call(self._wait_command, cycle, wait)
         if cmd is None:
             stats.commands_timed_out += 1
             self._missed_in_row += 1
@@ -378,7 +400,7 @@ class EmulatorNode:
             # like any other, though no step is left to apply it to.
             self._await_command(n_cycles - 1, tick0 + n_cycles * dt)
         self.wall_time_s = time.perf_counter() - t0_wall
-        self._drain(n_cycles)
+        self._bus_call(self._drain, n_cycles)
         return self.summary()
 
     def summary(self) -> dict:
@@ -409,6 +431,7 @@ class EmulatorNode:
             "connected": s.connected,
             "fell": s.fell,
             "fell_at_s": s.fell_at_s,
+            "bus_error": self.bus_error,
             "secoc": None
             if self.rx.secoc is None
             else {

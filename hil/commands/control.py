@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from hil.errors import UserError
+
 EXAMPLES = """examples:
   hil control                              # default bus, sesc-kf, until the robot goes quiet
   hil control --bus socketcan:vcan0 --controller sesc-flat
@@ -82,4 +84,7 @@ def run(args) -> int:
     else:
         for k, v in summary.items():
             print(f"{k:<20}  {v}")
+    if summary.get("bus_error"):  # e.g. SocketCAN interface down: the node stopped
+        raise UserError(f"bus {args.bus} failed ({summary['bus_error']}); stopped after "
+                        f"{summary['cycles']} cycles")  # fmt: skip
     return 0

@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 
+from hil.errors import UserError
 from hil.units import duration_arg, seed_arg
 
 EXAMPLES = """examples:
@@ -164,4 +165,7 @@ def run(args) -> int:
         width = max(len(k) for k in summary)
         for k, v in summary.items():
             print(f"{k:<{width}}  {v}", file=sys.stdout)
+    if summary.get("bus_error"):  # e.g. SocketCAN interface down: the node stopped
+        raise UserError(f"bus {args.bus} failed ({summary['bus_error']}); stopped after "
+                        f"{summary['cycles']} cycles")  # fmt: skip
     return 1 if summary["fell"] else 0
