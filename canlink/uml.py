@@ -18,7 +18,7 @@ guest is the host's wall clock, but the guest runs several times slower than the
 
 Command line (docs/protocol.md, "vcan without AF_CAN")::
 
-    python -m canlink.uml -- candump -L vcan0 -n 1 & cansend vcan0 123#00
+    python -m canlink.uml -- 'candump -L -n 1 vcan0 & sleep 1; cansend vcan0 123#00; wait'
     python -m canlink.uml --timeout 300 -- hil run --bus socketcan:vcan0 --duration 3
 """
 
@@ -26,7 +26,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
+import resource
 import shlex
 import shutil
 import signal
@@ -67,6 +69,10 @@ class GuestError(RuntimeError):
         self.console = console
 
 
+class GuestInputError(GuestError, ValueError):
+    """A bad argument to run_in_guest (names the input and what is accepted)."""
+
+
 @dataclass(frozen=True)
 class GuestResult:
     """What a command run in the guest left: exit status, output, and the guest's console."""
@@ -78,6 +84,8 @@ class GuestResult:
     """the guest kernel's console (boot messages, oopses)."""
     elapsed_s: float
     """wall time from starting the guest to its exit, boot and power-off included."""
+    cpu_s: float
+    """host CPU time (user + system) the guest used: about its wall time on an idle machine."""
 
 
 def kernel_path() -> str | None:
@@ -197,23 +205,23 @@ def run_in_guest(
     Returns the command's exit status and output. Raises GuestError (one line) when no guest
     can be booted, the guest fails to set up vcan0, or the timeout passes.
     """
-    reason = unavailable_reason()
-    if reason is not None:
-        raise GuestError(f"cannot boot a user-mode Linux guest: {reason}")
     if not isinstance(command, str) or not command.strip():
-        raise GuestError(f"guest command {command!r}: empty; give a shell command line")
+        raise GuestInputError(f"guest command {command!r}: empty; give a shell command line")
     if not (isinstance(mem_mb, int) and 256 <= mem_mb <= 65536):
-        raise GuestError(f"guest memory {mem_mb!r} MB: accepted 256..65536")
-    if not timeout_s > 0:
-        raise GuestError(f"guest timeout {timeout_s!r} s: must be > 0")
+        raise GuestInputError(f"guest memory {mem_mb!r} MB: accepted 256..65536")
+    if not (isinstance(timeout_s, int | float) and 0 < timeout_s < math.inf):
+        raise GuestInputError(f"guest timeout {timeout_s!r} s: accepted a finite number > 0")
     cwd_p = Path(cwd if cwd is not None else os.getcwd()).resolve()
     if not cwd_p.is_dir():
-        raise GuestError(f"guest directory {str(cwd_p)!r}: not a directory")
+        raise GuestInputError(f"guest directory {str(cwd_p)!r}: not a directory")
     if venv is None and sys.prefix != sys.base_prefix:
         venv = sys.prefix
     venv_p = Path(venv).resolve() if venv is not None else None
     if venv_p is not None and not (venv_p / "bin").is_dir():
-        raise GuestError(f"venv {str(venv_p)!r}: has no bin/ directory")
+        raise GuestInputError(f"venv {str(venv_p)!r}: has no bin/ directory")
+    reason = unavailable_reason()
+    if reason is not None:
+        raise GuestError(f"cannot boot a user-mode Linux guest: {reason}")
 
     own_dir = workdir is None
     work = Path(tempfile.mkdtemp(prefix="canlink-uml-") if own_dir else workdir).resolve()
@@ -238,6 +246,7 @@ def run_in_guest(
         "con0=fd:0,fd:1",
     ]
     t0 = time.monotonic()
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     proc = None
     try:
         with open(work / "console", "wb") as console:
@@ -267,7 +276,9 @@ def run_in_guest(
                 output=output,
                 console=console_text,
             )
-        return GuestResult(int(rc_text), output, console_text, elapsed)
+        ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
+        return GuestResult(int(rc_text), output, console_text, elapsed, cpu)
     finally:
         if proc is not None and proc.poll() is None:
             _kill_group(proc)
@@ -379,7 +390,8 @@ def main(argv: list[str] | None = None) -> int:
     except GuestError as exc:
         print(f"python -m canlink.uml: {exc}", file=sys.stderr)
         return 2
-    print(f"[guest: exit {res.returncode}, {res.elapsed_s:.1f} s]", file=sys.stderr)
+    print(f"[guest: exit {res.returncode}, {res.elapsed_s:.1f} s wall, {res.cpu_s:.1f} s host CPU]",
+          file=sys.stderr)  # fmt: skip
     return res.returncode
 
 

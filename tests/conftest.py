@@ -128,7 +128,7 @@ def _guest_run(session) -> dict:
         try:
             res = run_in_guest(cmd, cwd=root, env=env, timeout_s=timeout_s)
             out, console = res.output, res.console
-            run["elapsed_s"] = res.elapsed_s
+            run["elapsed_s"], run["cpu_s"] = res.elapsed_s, res.cpu_s
         except GuestError as exc:
             run["error"] = f"user-mode Linux guest: {exc}"
             out, console = exc.output, exc.console
@@ -184,9 +184,9 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
     if run is None or run["elapsed_s"] is None:
         return
     w = terminalreporter.write_line
-    w(f"socketcan: {run['n']} tests ran in a user-mode Linux guest in {run['elapsed_s']:.0f} s "
-      f"(boot and power-off included; numba warm-up on the host before: "
-      f"{run.get('warm_s', 0):.0f} s); in the guest:")  # fmt: skip
+    w(f"socketcan: {run['n']} tests ran in a user-mode Linux guest: {run['elapsed_s']:.0f} s wall, "
+      f"{run['cpu_s']:.0f} s host CPU (boot and power-off included; numba warm-up on the host "
+      f"before: {run.get('warm_s', 0):.0f} s); wall time of each test in the guest:")  # fmt: skip
     for nodeid, r in sorted(run["results"].items(), key=lambda kv: -kv[1]["duration_s"]):
         w(f"  {r['duration_s']:6.1f} s  {r['outcome']:<7}  {nodeid}")
 

@@ -342,6 +342,7 @@ def test_garbage_and_forged_frames_during_a_secoc_run(tmp_path):
         _wait_frames(2000)  # the run is under way
         for f in frames:
             subprocess.run(["cansend", "vcan0", f], check=True, timeout=30)
+            time.sleep(0.05)  # paced: a burst of process starts starves the slow guest's nodes
         injected_while_running = th.is_alive()
     finally:
         th.join(600)
@@ -355,7 +356,8 @@ def test_garbage_and_forged_frames_during_a_secoc_run(tmp_path):
     by = emu["frames_rejected_by_reason"]
     assert (by["unknown_id"], by["bad_length"], by["corrupted"]) == (n, n, n), by
     assert emu["secoc"]["secoc_unauthenticated"] == n, emu["secoc"]
-    assert emu["secoc"]["accepted"] == emu["commands_accepted"] == int(RUN_S * 1000)
+    diag = {k: emu[k] for k in ("commands_accepted", "commands_late", "commands_timed_out")}
+    assert emu["secoc"]["accepted"] == emu["commands_accepted"] == int(RUN_S * 1000), diag
     assert ctrl["frames_rejected"] == 2 * n  # unknown_id + corrupted gyro frames
     assert out["frames_rejected"] == emu["frames_rejected"] + ctrl["frames_rejected"] == 5 * n
 
