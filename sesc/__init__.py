@@ -17,7 +17,7 @@ from sesc.algorithms import (
     frame_jacobian,
     frame_placement,
 )
-from sesc.errors import IdentificationError, SescError, SescInputError, UrdfError
+from sesc.errors import IdentificationError, SescError, SescInputError, UrdfError, UrdfWarning
 from sesc.identify import Identification, identify
 from sesc.model import Data, Sesc
 from sesc.plot import plot_chain, plot_workspace
@@ -33,6 +33,7 @@ __all__ = [
     "SescError",
     "SescInputError",
     "UrdfError",
+    "UrdfWarning",
     "Workspace",
     "com",
     "com_and_jacobian_batch",

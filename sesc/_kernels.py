@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-LEVEL_COM, LEVEL_JAC, LEVEL_BASE = 1, 2, 4
+LEVEL_COM, LEVEL_JAC, LEVEL_BASE, LEVEL_NO_POS = 1, 2, 4, 8
 ERRORS = {
     1: "q: contains a non-finite value (NaN or inf)",
     2: "base_rotation: not a rotation matrix (expected orthonormal 3x3 with det +1)",
@@ -72,7 +72,8 @@ def _sincos(x):  # pragma: no cover - compiled
 )
 def update(q, a0, mf, buf, level):  # pragma: no cover - compiled
     """Forward kinematics (+ CoM if level & 1, + CoM Jacobian if level & 2, + their rotation by
-    a0 into the gravity frame if level & 4). Writes into buf."""
+    a0 into the gravity frame if level & 4; level & 8 skips the body positions data.p, which
+    the CoM and its Jacobian do not need). Writes into buf."""
     nb = mf.shape[0]
     nq = nb - 1
     o_p = 9 * nb
@@ -115,6 +116,7 @@ def update(q, a0, mf, buf, level):  # pragma: no cover - compiled
     for k in range(nb):
         for i in range(3):
             buf[o_r + 3 * k + i] = mf[k, 18 + i]
+    skip_pos = level & 8 != 0  # the CoM and its Jacobian need no body positions
     for k in range(1, nb):
         par = int(mf[k, 22])
         qk = q[int(mf[k, 23])]
@@ -177,6 +179,8 @@ def update(q, a0, mf, buf, level):  # pragma: no cover - compiled
             buf[rk + 6] = rx20 * m00 + rx21 * m10 + rx22 * m20
             buf[rk + 7] = rx20 * m01 + rx21 * m11 + rx22 * m21
             buf[rk + 8] = rx20 * m02 + rx21 * m12 + rx22 * m22
+        if skip_pos:
+            continue
         pp = o_p + 3 * par
         buf[o_p + 3 * k] = buf[pp] + buf[rp] * px + buf[rp + 1] * py + buf[rp + 2] * pz
         buf[o_p + 3 * k + 1] = buf[pp + 1] + buf[rp + 3] * px + buf[rp + 4] * py + buf[rp + 5] * pz
@@ -235,6 +239,27 @@ def update(q, a0, mf, buf, level):  # pragma: no cover - compiled
                         + a0[i, 2] * buf[o_j + 2 * nq + c]
                     )
     return 0
+
+
+#: Header of a bound workspace (see update_bound): [nb, identity (9), mf (26 nb), Data buffer].
+WS_HEAD = 10
+
+
+@njit(
+    "int64(float64[::1], float64[::1], int64)",
+    cache=True,
+    boundscheck=False,
+    fastmath={"contract"},
+)
+def update_bound(q, ws, level):  # pragma: no cover - compiled
+    """`update` on a workspace that carries its model (Sesc's per-thread internal Data): three
+    arguments instead of five, so numba's dispatch costs less. ws = [nb, identity 3x3 (9),
+    mf (nb x 26), Data buffer]."""
+    nb = int(ws[0])
+    o_buf = 10 + 26 * nb
+    a0 = ws[1:10].reshape((3, 3))
+    mf = ws[10:o_buf].reshape((nb, 26))
+    return update(q, a0, mf, ws[o_buf:], level)
 
 
 @njit(

@@ -1,4 +1,4 @@
-"""Errors raised by the sesc package (all are ValueError subclasses)."""
+"""Errors and warnings of the sesc package (every error is a ValueError subclass)."""
 
 
 class SescError(ValueError):
@@ -6,7 +6,13 @@ class SescError(ValueError):
 
 
 class UrdfError(SescError):
-    """A malformed or unsupported URDF. The message names the offending element."""
+    """A URDF that breaks the model (no root, a cycle, an unknown joint type, a negative mass,
+    ...). The message names the offending element."""
+
+
+class UrdfWarning(UserWarning):
+    """Something odd in a URDF that the SESC does not need (an impossible rotational inertia, an
+    inverted joint limit, ...): accepted, and said once per oddity (also in `tree.warnings`)."""
 
 
 class SescInputError(SescError):

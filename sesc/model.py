@@ -14,8 +14,12 @@ r_k gains mu_j X_j.R a_j q_j with mu_j = M_sub(j) / M. Then CoM = sum_k R_k r_k 
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
+from sesc._kernels import LEVEL_COM, LEVEL_JAC, LEVEL_NO_POS, WS_HEAD
+from sesc._kernels import update_bound as _BOUND
 from sesc.errors import SescInputError
 from sesc.spatial import homogeneous, inverse
 from sesc.tree import KinematicTree
@@ -51,10 +55,10 @@ class Data:
     `frame_J` (6, n) (the last frame_jacobian).
     """
 
-    def __init__(self, model: Sesc):
+    def __init__(self, model: Sesc, buf: np.ndarray | None = None):
         nb, nq, nf = model.nb, model.nq, model.nframes
         self.layout = _layout(nb, nq, nf)
-        self.buf = np.zeros(self.layout["size"], dtype=np.float64)
+        self.buf = np.zeros(self.layout["size"], dtype=np.float64) if buf is None else buf
         lay, b = self.layout, self.buf
         self.R = b[lay["R"] : lay["R"] + 9 * nb].reshape(nb, 3, 3)
         self.p = b[lay["p"] : lay["p"] + 3 * nb].reshape(nb, 3)
@@ -97,9 +101,14 @@ class Sesc:
     Attributes: `joint_names`, `joint_types`, `nq`, `nb` (bodies), `total_mass` (kg),
     `r` ((nb, 3) SESC vectors at q = 0, metres, each in its body frame), `body_names` (the link
     naming each body's frame), `parent` (nb,), `frame_names` (every link), `root`, `lower_rad`,
-    `upper_rad`, `tree`. Methods `com`, `com_jacobian`, `chain_points`, `frame_placement`,
-    `frame_jacobian` use an internal Data; `create_data()` gives a fresh one for the free
-    functions of `sesc` (forward_kinematics, com, com_jacobian, frame_placement, frame_jacobian).
+    `upper_rad`, `tree`, `warnings` (the tree's).
+
+    Methods `com`, `com_jacobian`, `com_and_jacobian` (one pass for both), `chain_points`,
+    `frame_placement`, `frame_jacobian` return new arrays and are thread-safe: each thread gets
+    its own internal Data (`threading.local`). `com_and_jacobian` costs within about 1.2x of the
+    free functions (bench/bench_sesc.py). The free functions of `sesc` (forward_kinematics, com,
+    com_jacobian, frame_placement, frame_jacobian) take a Data from `create_data()` and return
+    views into it: the allocation-free hot path.
     """
 
     def __init__(self, tree: KinematicTree):
@@ -109,6 +118,7 @@ class Sesc:
         self.joint_types = tree.joint_types
         self.lower_rad = tree.lower_rad
         self.upper_rad = tree.upper_rad
+        self.warnings = tree.warnings
         self.nq = len(tree.joint_names)
         qindex = {name: i for i, name in enumerate(tree.joint_names)}
 
@@ -161,9 +171,12 @@ class Sesc:
         for k in range(nb - 1, 0, -1):
             subtree[parent[k]] += subtree[k]
         total = float(subtree[0])
-        r0 = mc / total
+        r0 = mc.copy()
         for k in range(1, nb):
-            r0[parent[k]] += subtree[k] * xform[k][:3, 3] / total
+            r0[parent[k]] += subtree[k] * xform[k][:3, 3]
+        # a massless robot (tree.warnings says so) has no CoM: NaN rather than a made-up point
+        scale = 1.0 / total if total > 0.0 else np.nan
+        r0 *= scale
 
         mi = np.zeros((nb, MI_WIDTH), dtype=np.int64)
         mi[:, MI_PARENT], mi[:, MI_QIDX], mi[:, MI_TYPE] = parent, qidx, jtype
@@ -174,7 +187,7 @@ class Sesc:
             mf[k, MF_AXIS : MF_AXIS + 3] = axis[k]
             mf[k, MF_APAR : MF_APAR + 3] = xform[k][:3, :3] @ axis[k]
         mf[:, MF_R0 : MF_R0 + 3] = r0
-        mf[:, MF_MU] = subtree / total
+        mf[:, MF_MU] = subtree * scale
         mf[:, MF_PARENT], mf[:, MF_QIDX], mf[:, MF_TYPE] = parent, qidx, jtype
         ff = np.zeros((len(self.frame_names), FF_WIDTH))
         for i, name in enumerate(self.frame_names):
@@ -195,7 +208,7 @@ class Sesc:
         self._mf = np.ascontiguousarray(mf)
         self._ff = np.ascontiguousarray(ff)
         self._eye = np.eye(3)
-        self._data = Data(self)
+        self._tls = threading.local()
 
     # -- derived copies -------------------------------------------------------------------------
     def with_parameters(
@@ -221,7 +234,7 @@ class Sesc:
         # the per-body mass properties no longer describe this model
         for name in ("body_mass", "body_com", "body_inertia", "subtree_mass"):
             setattr(new, name, _readonly(np.full_like(getattr(self, name), np.nan)))
-        new._data = Data(new)
+        new._tls = threading.local()
         return new
 
     @property
@@ -248,43 +261,127 @@ class Sesc:
         """A fresh workspace for the free functions."""
         return Data(self)
 
-    # -- convenience methods (internal Data; results are fresh copies) --------------------------
+    # -- convenience methods (a per-thread internal Data; results are fresh copies) -------------
+    def _thread_data(self) -> Data:
+        """This thread's internal Data (created on first use in the thread)."""
+        try:
+            return self._tls.data
+        except AttributeError:
+            pass
+        nb = self.nb
+        size = _layout(nb, self.nq, self.nframes)["size"]
+        ws = np.zeros(WS_HEAD + 26 * nb + size)  # the model travels with the buffer (one arg)
+        ws[0] = nb
+        ws[1:10] = np.eye(3).ravel()
+        ws[WS_HEAD : WS_HEAD + 26 * nb] = self._mf.ravel()
+        data = Data(self, ws[WS_HEAD + 26 * nb :])
+        self._tls.hot = (ws, data.com, data.Jcom)
+        self._tls.data = data
+        return data
+
     def com(self, q: np.ndarray, base_rotation: np.ndarray | None = None) -> np.ndarray:
         """CoM (m), root frame (eq. 7), or gravity frame A0 @ com with `base_rotation` = A0
-        (eq. 11). q (n,) -> (3,); q (N, n) -> (N, 3); base_rotation (3, 3) or (N, 3, 3)."""
-        from sesc.algorithms import com
-
-        return np.array(com(self, self._data, q, base_rotation))
+        (eq. 11). q (n,) -> new (3,); q (N, n) -> new (N, 3); base_rotation (3, 3) or
+        (N, 3, 3). Thread-safe (a Data per thread); the 1 ms loop may use it: it costs the
+        free `sesc.com(model, data, q)` plus one small copy."""
+        if base_rotation is None:
+            try:
+                ws, com, _ = self._tls.hot
+                code = _BOUND(q, ws, LEVEL_COM | LEVEL_NO_POS)
+            except (TypeError, AttributeError):
+                return self._slow("com", q, None)
+            if code:
+                return self._slow("com", q, None)
+            return com.copy()
+        return self._slow("com", q, base_rotation)
 
     def com_jacobian(self, q: np.ndarray, base_rotation: np.ndarray | None = None) -> np.ndarray:
-        """dCoM/dq (3, n) (eq. 8/9), rotated by `base_rotation` when given; batch -> (N, 3, n)."""
-        from sesc.algorithms import com_jacobian
+        """dCoM/dq (3, n) (eq. 8/9), rotated by `base_rotation` when given; batch q (N, n) ->
+        (N, 3, n). A new array; thread-safe. Needs the CoM too? `com_and_jacobian` gives both
+        from one pass."""
+        if base_rotation is None:
+            try:
+                ws, _, jac = self._tls.hot
+                code = _BOUND(q, ws, LEVEL_COM | LEVEL_JAC | LEVEL_NO_POS)
+            except (TypeError, AttributeError):
+                return self._slow("com_jacobian", q, None)
+            if code:
+                return self._slow("com_jacobian", q, None)
+            return jac.copy()
+        return self._slow("com_jacobian", q, base_rotation)
 
-        return np.array(com_jacobian(self, self._data, q, base_rotation))
+    def com_and_jacobian(
+        self, q: np.ndarray, base_rotation: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(CoM (3,) m, dCoM/dq (3, n)) from one pass, root frame (or gravity frame with
+        `base_rotation` = A0); q (N, n) -> ((N, 3), (N, 3, n)) through the batch kernel.
+
+        New arrays, safe to keep. Thread-safe: each thread gets its own internal Data (a
+        `threading.local`), so no lock and no shared buffer; the cost is the hot path
+        (`sesc.com_jacobian(model, data, q)`, which returns views) plus two small copies."""
+        if base_rotation is None:
+            try:
+                ws, com, jac = self._tls.hot
+                code = _BOUND(q, ws, LEVEL_COM | LEVEL_JAC | LEVEL_NO_POS)
+            except (TypeError, AttributeError):
+                return self._slow("both", q, None)
+            if code:
+                return self._slow("both", q, None)
+            return com.copy(), jac.copy()
+        return self._slow("both", q, base_rotation)
+
+    def _slow(self, what: str, q: object, base_rotation: object):
+        """Conversion, batches, rotations and the one-line errors: the free functions."""
+        from sesc import algorithms as alg
+
+        data = self._thread_data()
+        if np.ndim(q) == 2:
+            if what == "both":
+                return alg.com_and_jacobian_batch(self, q, base_rotation)
+            fn = alg.com if what == "com" else alg.com_jacobian
+            return fn(self, data, q, base_rotation)
+        if what == "com":
+            return alg.com(self, data, q, base_rotation).copy()
+        jac = alg.com_jacobian(self, data, q, base_rotation).copy()
+        if what == "both":
+            return (data.com_g if base_rotation is not None else data.com).copy(), jac
+        return jac
 
     def frame_placement(self, q: np.ndarray, frame: str | int) -> tuple[np.ndarray, np.ndarray]:
-        """(R (3, 3), p (3,)) of a link frame in the root frame at q."""
+        """(R (3, 3), p (3,)) of a link frame in the root frame at q (new arrays)."""
         from sesc.algorithms import forward_kinematics, frame_placement
 
-        forward_kinematics(self, self._data, q)
-        rot, pos = frame_placement(self, self._data, frame)
+        data = self._thread_data()
+        forward_kinematics(self, data, q)
+        rot, pos = frame_placement(self, data, frame)
         return rot.copy(), pos.copy()
 
     def frame_jacobian(self, q: np.ndarray, frame: str | int) -> np.ndarray:
         """(6, n) frame Jacobian at q: linear velocity of the origin, then angular, root frame."""
         from sesc.algorithms import forward_kinematics, frame_jacobian
 
-        forward_kinematics(self, self._data, q)
-        return frame_jacobian(self, self._data, frame).copy()
+        data = self._thread_data()
+        forward_kinematics(self, data, q)
+        return frame_jacobian(self, data, frame).copy()
 
     def chain_points(self, q: np.ndarray) -> np.ndarray:
         """Vertices (nb + 1, 3) of the equivalent serial chain in the root frame (m): the root
         origin, then cumulative sums of R_k r_k in depth-first body order; last = CoM (Fig. 10)."""
         from sesc.algorithms import forward_kinematics
 
-        forward_kinematics(self, self._data, q)
-        w = np.einsum("kij,kj->ki", self._data.R, self._data.r)
+        data = self._thread_data()
+        forward_kinematics(self, data, q)
+        w = np.einsum("kij,kj->ki", data.R, data.r)
         return np.vstack([np.zeros(3), np.cumsum(w, axis=0)])
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        del state["_tls"]  # per-thread buffers are not part of the model
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._tls = threading.local()
 
     def __repr__(self) -> str:
         return (

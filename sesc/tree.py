@@ -7,12 +7,13 @@ are ignored.
 from __future__ import annotations
 
 import os
+import warnings as _warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
 import numpy as np
 
-from sesc.errors import UrdfError
+from sesc.errors import UrdfError, UrdfWarning
 from sesc.spatial import homogeneous, rpy_to_matrix
 
 JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed")
@@ -92,7 +93,42 @@ def _origin(el: ET.Element | None, where: str) -> np.ndarray:
     return homogeneous(rpy_to_matrix(rpy), xyz)
 
 
-def _parse_link(el: ET.Element) -> Link:
+#: Eigenvalues of an <inertia> down to -INERTIA_RTOL x its largest |eigenvalue| are round-off
+#: (exporters write -2.5e-22 next to 3e-06, or six significant digits): positive semi-definite.
+INERTIA_RTOL = 1e-6
+#: An inertia below m x (1 um)^2 (radius of gyration under a micrometre) is a point mass.
+POINT_MASS_GYRATION_M = 1e-6
+
+
+def _eigs(values: np.ndarray) -> str:
+    return ", ".join(f"{e:.3g}" for e in values)
+
+
+def _check_inertia(where: str, mass: float, inertia: np.ndarray, warns: list[str]) -> None:
+    """Warn (never refuse): the SESC uses masses and CoMs only, as Pinocchio accepts any
+    symmetric inertia. Zero mass with zero inertia is a plain frame link (no warning)."""
+    eig = np.linalg.eigvalsh(inertia)
+    if not np.all(np.isfinite(eig)):
+        raise UrdfError(f"{where}: <inertia> has non-finite entries")
+    scale = float(np.abs(eig).max())
+    if mass > 0.0 and scale <= mass * POINT_MASS_GYRATION_M**2:
+        warns.append(
+            f"{where}: <inertia> is zero for a {mass:g} kg mass (a point mass; accepted, the "
+            "SESC needs no rotational inertia)"
+        )
+    elif eig[0] < -INERTIA_RTOL * scale:
+        warns.append(
+            f"{where}: <inertia> is not positive semi-definite (eigenvalues {_eigs(eig)} "
+            "kg m^2), physically impossible; accepted, the SESC needs no rotational inertia"
+        )
+    elif eig[0] + eig[1] < eig[2] - INERTIA_RTOL * scale:
+        warns.append(
+            f"{where}: <inertia> eigenvalues {_eigs(eig)} kg m^2 break the triangle "
+            "inequality (no rigid body has them); accepted, the SESC needs no rotational inertia"
+        )
+
+
+def _parse_link(el: ET.Element, warns: list[str]) -> Link:
     name = el.get("name")
     if not name:
         raise UrdfError("a <link> has no name attribute")
@@ -112,26 +148,20 @@ def _parse_link(el: ET.Element) -> Link:
         ixx, iyy, izz = (_float_attr(inertia_el, a, w, 0.0) for a in ("ixx", "iyy", "izz"))
         ixy, ixz, iyz = (_float_attr(inertia_el, a, w, 0.0) for a in ("ixy", "ixz", "iyz"))
         inertia = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
-        zero_point_mass = mass == 0.0 and not inertia.any()
-        if not zero_point_mass:
-            eig = np.linalg.eigvalsh(inertia)
-            if not np.all(np.isfinite(eig)) or eig[0] <= 0.0:
-                raise UrdfError(
-                    f"{where}: <inertia> is not positive definite (eigenvalues "
-                    f"{', '.join(f'{e:.3g}' for e in eig)} kg m^2)"
-                )
+    _check_inertia(where, mass, inertia, warns)
     rot = origin[:3, :3]
     return Link(name, mass, origin[:3, 3].copy(), rot @ inertia @ rot.T)
 
 
-def _parse_joint(el: ET.Element, links: dict[str, Link]) -> Joint:
+def _parse_joint(el: ET.Element, links: dict[str, Link], warns: list[str]) -> Joint:
     name = el.get("name")
     if not name:
         raise UrdfError("a <joint> has no name attribute")
     where = f"joint {name!r}"
     jtype = el.get("type")
     if jtype not in JOINT_TYPES:
-        raise UrdfError(f"{where}: unknown type {jtype!r} (accepted: {', '.join(JOINT_TYPES)})")
+        kind = "unsupported URDF" if jtype in ("floating", "planar") else "unknown"
+        raise UrdfError(f"{where}: {kind} type {jtype!r} (accepted: {', '.join(JOINT_TYPES)})")
     ends = []
     for tag in ("parent", "child"):
         sub = el.find(tag)
@@ -157,22 +187,43 @@ def _parse_joint(el: ET.Element, links: dict[str, Link]) -> Joint:
     if jtype in ("revolute", "prismatic") and limit is not None:
         lower = _float_attr(limit, "lower", f"{where} <limit>", -np.inf)
         upper = _float_attr(limit, "upper", f"{where} <limit>", np.inf)
-        if lower > upper:
-            raise UrdfError(f"{where}: <limit> lower {lower} > upper {upper}")
+        if lower > upper:  # PyBullet's idiom for "no limit" (cartpole.urdf): do the same
+            warns.append(
+                f"{where}: <limit> lower {lower:g} > upper {upper:g}; treated as no limit "
+                "(as PyBullet does)"
+            )
+            lower, upper = -np.inf, np.inf
     return Joint(name, jtype, ends[0], ends[1], origin, axis, lower, upper)
 
 
-def parse_urdf(text: str) -> tuple[str, list[Link], list[Joint]]:
-    """Parse URDF text into (robot name, links, joints) in document order. Raises UrdfError."""
+def _xml_root(text: str | bytes, warns: list[str]) -> ET.Element:
+    if isinstance(text, str) and text[:1] == "\ufeff":  # a byte-order mark read as text
+        text = text[1:]
+    if text[:1].isspace():
+        stripped = text.lstrip()
+        if stripped[:5] in ("<?xml", b"<?xml"):
+            warns.append(
+                "the XML declaration <?xml ...?> is not at the very start of the file "
+                "(whitespace before it, ignored; strict XML parsers refuse this file)"
+            )
+            text = stripped
     try:
-        root = ET.fromstring(text)
+        return ET.fromstring(text)
     except ET.ParseError as exc:
         raise UrdfError(f"unparsable URDF XML: {exc}") from None
+
+
+def parse_urdf(text: str | bytes) -> tuple[str, list[Link], list[Joint], list[str]]:
+    """Parse URDF text (str, or bytes in the encoding the XML declaration names) into (robot
+    name, links, joints, warnings) in document order. Raises UrdfError for what breaks the
+    model; the warnings (one line each) name what is odd but harmless to the SESC."""
+    warns: list[str] = []
+    root = _xml_root(text, warns)
     if root.tag != "robot":
         raise UrdfError(f"URDF root element is <{root.tag}>, expected <robot>")
     links: dict[str, Link] = {}
     for el in root.findall("link"):
-        link = _parse_link(el)
+        link = _parse_link(el, warns)
         if link.name in links:
             raise UrdfError(f"link {link.name!r} is defined twice")
         links[link.name] = link
@@ -181,12 +232,12 @@ def parse_urdf(text: str) -> tuple[str, list[Link], list[Joint]]:
     joints: list[Joint] = []
     seen: set[str] = set()
     for el in root.findall("joint"):
-        joint = _parse_joint(el, links)
+        joint = _parse_joint(el, links, warns)
         if joint.name in seen:
             raise UrdfError(f"joint {joint.name!r} is defined twice")
         seen.add(joint.name)
         joints.append(joint)
-    return root.get("name", ""), list(links.values()), joints
+    return root.get("name", ""), list(links.values()), joints, warns
 
 
 class KinematicTree:
@@ -195,11 +246,20 @@ class KinematicTree:
     Attributes: `root` (link name), `link_names` (document order), `joint_names` (movable joints
     in URDF document order: the order of q), `joint_types` (one of revolute/continuous/prismatic
     per movable joint), `lower_rad`, `upper_rad` (arrays, +-inf when absent; metres for prismatic
-    joints), `links` (name -> Link), `joints` (all joints, document order), `name`.
+    joints), `links` (name -> Link), `joints` (all joints, document order), `name`, `warnings`
+    (tuple of one-line strings: what is odd in the URDF but harmless to the SESC; each is also
+    issued once as a `sesc.UrdfWarning` by `from_urdf` / `from_urdf_string`).
     Joint variables keep their URDF meaning and sign whatever the root.
     """
 
-    def __init__(self, name: str, links: list[Link], joints: list[Joint], root: str | None = None):
+    def __init__(
+        self,
+        name: str,
+        links: list[Link],
+        joints: list[Joint],
+        root: str | None = None,
+        warnings: tuple[str, ...] | list[str] = (),
+    ):
         self.name = name
         self.links = {link.name: link for link in links}
         self.joints = tuple(joints)
@@ -212,9 +272,16 @@ class KinematicTree:
         self.lower_rad.flags.writeable = False
         self.upper_rad.flags.writeable = False
         self.urdf_root = self._check_tree()
-        total = sum(link.mass_kg for link in links)
-        if not total > 0.0:
-            raise UrdfError(f"robot {name!r}: total mass is {total} kg (must be > 0)")
+        warns = list(warnings)
+        self.total_mass_kg = float(sum(link.mass_kg for link in links))
+        if self.total_mass_kg == 0.0:
+            msg = (
+                f"robot {name!r}: total mass is 0 kg, so the CoM and its Jacobian are NaN "
+                "(frame placements and Jacobians still work)"
+            )
+            if msg not in warns:
+                warns.append(msg)
+        self.warnings = tuple(warns)
         if root is None:
             root = self.urdf_root
         if root not in self.links:
@@ -224,24 +291,35 @@ class KinematicTree:
         self.edges = self._edges_from_root()
 
     @classmethod
-    def from_urdf_string(cls, text: str, root: str | None = None) -> KinematicTree:
-        """Build from URDF text; `root` re-roots at any link (default: the URDF root)."""
-        name, links, joints = parse_urdf(text)
-        return cls(name, links, joints, root)
+    def from_urdf_string(cls, text: str | bytes, root: str | None = None) -> KinematicTree:
+        """Build from URDF text (str, or bytes in their declared encoding); `root` re-roots at
+        any link (default: the URDF root). Issues each of `tree.warnings` as a UrdfWarning."""
+        return cls._build(text, root, stacklevel=3)
 
     @classmethod
     def from_urdf(cls, path: str | os.PathLike, root: str | None = None) -> KinematicTree:
-        """Build from a URDF file; `root` re-roots at any link (default: the URDF root)."""
+        """Build from a URDF file; `root` re-roots at any link (default: the URDF root).
+        Issues each of `tree.warnings` as a UrdfWarning."""
         try:
-            with open(path, encoding="utf-8") as fh:
+            with open(path, "rb") as fh:
                 text = fh.read()
         except OSError as exc:
             raise UrdfError(f"cannot read URDF file {os.fspath(path)!r}: {exc.strerror}") from None
-        return cls.from_urdf_string(text, root)
+        return cls._build(text, root, stacklevel=3)
+
+    @classmethod
+    def _build(cls, text: str | bytes, root: str | None, stacklevel: int) -> KinematicTree:
+        name, links, joints, warns = parse_urdf(text)
+        tree = cls(name, links, joints, root, warns)
+        for msg in tree.warnings:
+            _warnings.warn(msg, UrdfWarning, stacklevel=stacklevel)
+        return tree
 
     def rerooted(self, root: str) -> KinematicTree:
-        """The same robot rooted at link `root`."""
-        return KinematicTree(self.name, list(self.links.values()), list(self.joints), root)
+        """The same robot rooted at link `root` (its warnings are kept, not issued again)."""
+        return KinematicTree(
+            self.name, list(self.links.values()), list(self.joints), root, self.warnings
+        )
 
     def _check_tree(self) -> str:
         parent_joint: dict[str, Joint] = {}

@@ -27,7 +27,7 @@ def random_tree(
     Each link i > 0 hangs on a random earlier link through a joint of a random type from
     `types`, with a random origin (xyz, rpy), random unit axis and, for revolute/prismatic
     joints, random limits. About `frame_only_fraction` of the links have no inertial; the
-    others get a random mass, CoM (with a random inertial rpy) and a positive-definite inertia.
+    others get a random mass, CoM (with a random inertial rpy) and a physical inertia (a box's).
     `shuffle` writes joints (and links) in a random document order; `aligned_axes` draws every
     axis from +-x, +-y, +-z instead.
     Returns (urdf_text, spec) with spec = {"links": [...], "joints": [...]} where each link is
@@ -49,7 +49,10 @@ def random_tree(
             )
         else:
             a = rng.normal(size=(3, 3))
-            inertia = a @ a.T * 1e-3 + np.eye(3) * 1e-3
+            # a physical inertia: a solid box (0.1-0.3 m sides, 1 kg scale) in a random frame
+            d2 = (0.1 + 0.2 * np.tanh(np.abs(a[:, 0]))) ** 2
+            rot = np.linalg.qr(a)[0]
+            inertia = rot @ np.diag([d2[1] + d2[2], d2[0] + d2[2], d2[0] + d2[1]]) @ rot.T / 12
             links.append(
                 {
                     "name": f"link{i}",

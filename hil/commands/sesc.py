@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import warnings
 
 import numpy as np
 
@@ -13,6 +14,13 @@ EXAMPLES = """examples:
   hil sesc robot_emu/hoap3.urdf                      # masses, r vectors, CoM at q = 0
   hil sesc robot_emu/hoap3.urdf --root R_FOOT        # the paper's stance-foot root
   hil sesc robot_emu/hoap3.urdf --root R_FOOT --plot chain.png
+  hil sesc talos_reduced.urdf --root left_sole_link --plot talos.png   # TALOS (Fig. 10)
+
+What is odd in the URDF but harmless to the SESC (a point mass, an impossible rotational
+inertia, an inverted joint limit, ...) is listed under "warnings"; what breaks the model (no
+root, a cycle, an unknown joint type, a negative mass, ...) is a one-line error (exit 2).
+The corpus of real URDFs the tests use (TALOS, iCub, Romeo, ...) is fetched and its folder
+printed by: python -c "import sesc.corpus as c; print(c.example_robot_data())"
 """
 
 
@@ -41,7 +49,9 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"URDF {args.urdf!r}: no such file (give the path of a .urdf file)")
     if args.plot is not None and not args.plot.lower().endswith(".png"):
         raise UserError(f"--plot {args.plot!r}: expected a file name ending in .png")
-    tree = sesc.KinematicTree.from_urdf(args.urdf, root=args.root)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", sesc.UrdfWarning)  # printed below, with the output
+        tree = sesc.KinematicTree.from_urdf(args.urdf, root=args.root)
     model = sesc.Sesc(tree)
     q0 = np.zeros(model.nq)
     com = model.com(q0)
@@ -53,9 +63,15 @@ def run(args: argparse.Namespace) -> int:
         x, y, z = r * 1e3
         print(f"  {name:<{width}}  m={mass:8.4f} kg  r=({x:9.3f}, {y:9.3f}, {z:9.3f})")
     print(f"CoM at q = 0 (m, root frame): ({com[0]:.5f}, {com[1]:.5f}, {com[2]:.5f})")
+    print(f"warnings: {len(tree.warnings) or 'none'}")
+    for msg in tree.warnings:
+        print(f"  {msg}")
     if args.plot:
+        if not model.total_mass > 0.0:
+            raise UserError(f"--plot: robot {tree.name!r} has no mass, so it has no SESC to draw")
         try:
-            sesc.plot_chain(model, q0, args.plot)
+            title = f"SESC of {tree.name or 'robot'} at q = 0, root {model.root}, "
+            sesc.plot_chain(model, q0, args.plot, title=title + f"M = {model.total_mass:.3f} kg")
         except OSError as exc:
             raise UserError(f"--plot {args.plot!r}: cannot write ({exc.strerror})") from None
         print(f"chain plot: {args.plot}")
