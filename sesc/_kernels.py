@@ -374,23 +374,24 @@ def batch_simd(qs, a0s, mf, out_com, out_j, level):  # pragma: no cover - compil
             if det < 0.0:
                 return 2
     C = _CHUNK
-    # st[k] holds, for a chunk of C configurations (the inner, vectorised index): rows 0-8 R_k
+    CS = C + 8  # row stride: not a power of two, so the rows do not share L1 sets
+    # st[k] holds, for a chunk of CS configurations (the inner, vectorised index): rows 0-8 R_k
     # (row-major), 9-11 the joint axis in the root frame (times mu if prismatic), 12-14
     # w_k = R_k r_k (then its subtree sum), 15-17 q, sin q, cos q. Each main loop reads and
     # writes one row view only, so LLVM needs no runtime alias checks to vectorise it.
-    st = np.empty((nb, 18 * C))
-    jb = np.empty(3 * nq * C)
+    st = np.empty((nb, 18 * CS))
+    jb = np.empty(3 * nq * CS)
     for start in range(0, n_all, C):
         m = min(C, n_all - start)
         root = st[0]
         for i in range(9):
             v = 1.0 if i % 4 == 0 else 0.0
             for n in range(m):
-                root[i * C + n] = v
+                root[i * CS + n] = v
         for i in range(3):
             v = mf[0, 18 + i]
             for n in range(m):
-                root[(12 + i) * C + n] = v
+                root[(12 + i) * CS + n] = v
         for k in range(1, nb):
             par = int(mf[k, 22])
             col = int(mf[k, 23])
@@ -402,16 +403,17 @@ def batch_simd(qs, a0s, mf, out_com, out_j, level):  # pragma: no cover - compil
             mu = mf[k, 21]
             src = st[par]
             d = st[k]
-            for i in range(9 * C):
-                d[i] = src[i]
+            xid = x00 == 1.0 and x11 == 1.0 and x22 == 1.0  # unit diagonal: X.R is identity
             for n in range(m):
-                d[15 * C + n] = qs[start + n, col]
+                d[15 * CS + n] = qs[start + n, col]
             if int(mf[k, 24]) == 2:
+                for i in range(9 * CS):
+                    d[i] = src[i]
                 px, py, pz = mf[k, 15], mf[k, 16], mf[k, 17]
                 for n in range(m):
-                    p00, p01, p02 = d[n], d[C + n], d[2 * C + n]
-                    p10, p11, p12 = d[3 * C + n], d[4 * C + n], d[5 * C + n]
-                    p20, p21, p22 = d[6 * C + n], d[7 * C + n], d[8 * C + n]
+                    p00, p01, p02 = d[n], d[CS + n], d[2 * CS + n]
+                    p10, p11, p12 = d[3 * CS + n], d[4 * CS + n], d[5 * CS + n]
+                    p20, p21, p22 = d[6 * CS + n], d[7 * CS + n], d[8 * CS + n]
                     a00 = p00 * x00 + p01 * x10 + p02 * x20
                     a01 = p00 * x01 + p01 * x11 + p02 * x21
                     a02 = p00 * x02 + p01 * x12 + p02 * x22
@@ -422,54 +424,65 @@ def batch_simd(qs, a0s, mf, out_com, out_j, level):  # pragma: no cover - compil
                     a21 = p20 * x01 + p21 * x11 + p22 * x21
                     a22 = p20 * x02 + p21 * x12 + p22 * x22
                     # world direction of the slide times mu: the Jacobian column
-                    d[9 * C + n] = mu * (p00 * px + p01 * py + p02 * pz)
-                    d[10 * C + n] = mu * (p10 * px + p11 * py + p12 * pz)
-                    d[11 * C + n] = mu * (p20 * px + p21 * py + p22 * pz)
+                    d[9 * CS + n] = mu * (p00 * px + p01 * py + p02 * pz)
+                    d[10 * CS + n] = mu * (p10 * px + p11 * py + p12 * pz)
+                    d[11 * CS + n] = mu * (p20 * px + p21 * py + p22 * pz)
                     d[n] = a00
-                    d[C + n] = a01
-                    d[2 * C + n] = a02
-                    d[3 * C + n] = a10
-                    d[4 * C + n] = a11
-                    d[5 * C + n] = a12
-                    d[6 * C + n] = a20
-                    d[7 * C + n] = a21
-                    d[8 * C + n] = a22
-                    d[12 * C + n] = a00 * r0x + a01 * r0y + a02 * r0z
-                    d[13 * C + n] = a10 * r0x + a11 * r0y + a12 * r0z
-                    d[14 * C + n] = a20 * r0x + a21 * r0y + a22 * r0z
+                    d[CS + n] = a01
+                    d[2 * CS + n] = a02
+                    d[3 * CS + n] = a10
+                    d[4 * CS + n] = a11
+                    d[5 * CS + n] = a12
+                    d[6 * CS + n] = a20
+                    d[7 * CS + n] = a21
+                    d[8 * CS + n] = a22
+                    d[12 * CS + n] = a00 * r0x + a01 * r0y + a02 * r0z
+                    d[13 * CS + n] = a10 * r0x + a11 * r0y + a12 * r0z
+                    d[14 * CS + n] = a20 * r0x + a21 * r0y + a22 * r0z
                 # the parent's r gains mu X.R a q (the q-dependent d term)
                 for i in range(3):
                     for n in range(m):
-                        src[(12 + i) * C + n] += d[15 * C + n] * d[(9 + i) * C + n]
+                        src[(12 + i) * CS + n] += d[15 * CS + n] * d[(9 + i) * CS + n]
             else:
-                if big:
-                    for n in range(m):
-                        d[16 * C + n] = np.sin(d[15 * C + n])
-                        d[17 * C + n] = np.cos(d[15 * C + n])
+                # A = R_parent @ X.R, read from the parent's rows when X.R = I (the usual joint
+                # origin, rpy = 0), else computed into d first
+                if xid:
+                    for i in range(9 * CS):
+                        d[i] = src[i]
                 else:
                     for n in range(m):
-                        s_, c_ = _sincos(d[15 * C + n])
-                        d[16 * C + n] = s_
-                        d[17 * C + n] = c_
+                        p00, p01, p02 = src[n], src[CS + n], src[2 * CS + n]
+                        p10, p11, p12 = src[3 * CS + n], src[4 * CS + n], src[5 * CS + n]
+                        p20, p21, p22 = src[6 * CS + n], src[7 * CS + n], src[8 * CS + n]
+                        d[n] = p00 * x00 + p01 * x10 + p02 * x20
+                        d[CS + n] = p00 * x01 + p01 * x11 + p02 * x21
+                        d[2 * CS + n] = p00 * x02 + p01 * x12 + p02 * x22
+                        d[3 * CS + n] = p10 * x00 + p11 * x10 + p12 * x20
+                        d[4 * CS + n] = p10 * x01 + p11 * x11 + p12 * x21
+                        d[5 * CS + n] = p10 * x02 + p11 * x12 + p12 * x22
+                        d[6 * CS + n] = p20 * x00 + p21 * x10 + p22 * x20
+                        d[7 * CS + n] = p20 * x01 + p21 * x11 + p22 * x21
+                        d[8 * CS + n] = p20 * x02 + p21 * x12 + p22 * x22
+                ra = d
+                if big:
+                    for n in range(m):
+                        d[16 * CS + n] = np.sin(d[15 * CS + n])
+                        d[17 * CS + n] = np.cos(d[15 * CS + n])
+                else:
+                    for n in range(m):
+                        s_, c_ = _sincos(d[15 * CS + n])
+                        d[16 * CS + n] = s_
+                        d[17 * CS + n] = c_
                 # axis-aligned joints (the common case) skip the general Rodrigues product
                 sg = ux + uy + uz
                 aligned = abs(sg) == 1.0 and (ux == 0.0) + (uy == 0.0) + (uz == 0.0) == 2
                 if aligned and uz != 0.0:
                     for n in range(m):
-                        s = sg * d[16 * C + n]
-                        c = d[17 * C + n]
-                        p00, p01, p02 = d[n], d[C + n], d[2 * C + n]
-                        p10, p11, p12 = d[3 * C + n], d[4 * C + n], d[5 * C + n]
-                        p20, p21, p22 = d[6 * C + n], d[7 * C + n], d[8 * C + n]
-                        a00 = p00 * x00 + p01 * x10 + p02 * x20
-                        a01 = p00 * x01 + p01 * x11 + p02 * x21
-                        a02 = p00 * x02 + p01 * x12 + p02 * x22
-                        a10 = p10 * x00 + p11 * x10 + p12 * x20
-                        a11 = p10 * x01 + p11 * x11 + p12 * x21
-                        a12 = p10 * x02 + p11 * x12 + p12 * x22
-                        a20 = p20 * x00 + p21 * x10 + p22 * x20
-                        a21 = p20 * x01 + p21 * x11 + p22 * x21
-                        a22 = p20 * x02 + p21 * x12 + p22 * x22
+                        s = sg * d[16 * CS + n]
+                        c = d[17 * CS + n]
+                        a00, a01, a02 = ra[n], ra[CS + n], ra[2 * CS + n]
+                        a10, a11, a12 = ra[3 * CS + n], ra[4 * CS + n], ra[5 * CS + n]
+                        a20, a21, a22 = ra[6 * CS + n], ra[7 * CS + n], ra[8 * CS + n]
                         b02 = a02
                         b00 = a00 * c + a01 * s
                         b01 = a01 * c - a00 * s
@@ -479,37 +492,28 @@ def batch_simd(qs, a0s, mf, out_com, out_j, level):  # pragma: no cover - compil
                         b22 = a22
                         b20 = a20 * c + a21 * s
                         b21 = a21 * c - a20 * s
-                        d[0 * C + n] = b00
-                        d[1 * C + n] = b01
-                        d[2 * C + n] = b02
-                        d[3 * C + n] = b10
-                        d[4 * C + n] = b11
-                        d[5 * C + n] = b12
-                        d[6 * C + n] = b20
-                        d[7 * C + n] = b21
-                        d[8 * C + n] = b22
-                        d[9 * C + n] = sg * a02
-                        d[10 * C + n] = sg * a12
-                        d[11 * C + n] = sg * a22
-                        d[12 * C + n] = b00 * r0x + b01 * r0y + b02 * r0z
-                        d[13 * C + n] = b10 * r0x + b11 * r0y + b12 * r0z
-                        d[14 * C + n] = b20 * r0x + b21 * r0y + b22 * r0z
+                        d[0 * CS + n] = b00
+                        d[1 * CS + n] = b01
+                        d[2 * CS + n] = b02
+                        d[3 * CS + n] = b10
+                        d[4 * CS + n] = b11
+                        d[5 * CS + n] = b12
+                        d[6 * CS + n] = b20
+                        d[7 * CS + n] = b21
+                        d[8 * CS + n] = b22
+                        d[9 * CS + n] = sg * a02
+                        d[10 * CS + n] = sg * a12
+                        d[11 * CS + n] = sg * a22
+                        d[12 * CS + n] = b00 * r0x + b01 * r0y + b02 * r0z
+                        d[13 * CS + n] = b10 * r0x + b11 * r0y + b12 * r0z
+                        d[14 * CS + n] = b20 * r0x + b21 * r0y + b22 * r0z
                 elif aligned and ux != 0.0:
                     for n in range(m):
-                        s = sg * d[16 * C + n]
-                        c = d[17 * C + n]
-                        p00, p01, p02 = d[n], d[C + n], d[2 * C + n]
-                        p10, p11, p12 = d[3 * C + n], d[4 * C + n], d[5 * C + n]
-                        p20, p21, p22 = d[6 * C + n], d[7 * C + n], d[8 * C + n]
-                        a00 = p00 * x00 + p01 * x10 + p02 * x20
-                        a01 = p00 * x01 + p01 * x11 + p02 * x21
-                        a02 = p00 * x02 + p01 * x12 + p02 * x22
-                        a10 = p10 * x00 + p11 * x10 + p12 * x20
-                        a11 = p10 * x01 + p11 * x11 + p12 * x21
-                        a12 = p10 * x02 + p11 * x12 + p12 * x22
-                        a20 = p20 * x00 + p21 * x10 + p22 * x20
-                        a21 = p20 * x01 + p21 * x11 + p22 * x21
-                        a22 = p20 * x02 + p21 * x12 + p22 * x22
+                        s = sg * d[16 * CS + n]
+                        c = d[17 * CS + n]
+                        a00, a01, a02 = ra[n], ra[CS + n], ra[2 * CS + n]
+                        a10, a11, a12 = ra[3 * CS + n], ra[4 * CS + n], ra[5 * CS + n]
+                        a20, a21, a22 = ra[6 * CS + n], ra[7 * CS + n], ra[8 * CS + n]
                         b00 = a00
                         b01 = a01 * c + a02 * s
                         b02 = a02 * c - a01 * s
@@ -519,37 +523,28 @@ def batch_simd(qs, a0s, mf, out_com, out_j, level):  # pragma: no cover - compil
                         b20 = a20
                         b21 = a21 * c + a22 * s
                         b22 = a22 * c - a21 * s
-                        d[0 * C + n] = b00
-                        d[1 * C + n] = b01
-                        d[2 * C + n] = b02
-                        d[3 * C + n] = b10
-                        d[4 * C + n] = b11
-                        d[5 * C + n] = b12
-                        d[6 * C + n] = b20
-                        d[7 * C + n] = b21
-                        d[8 * C + n] = b22
-                        d[9 * C + n] = sg * a00
-                        d[10 * C + n] = sg * a10
-                        d[11 * C + n] = sg * a20
-                        d[12 * C + n] = b00 * r0x + b01 * r0y + b02 * r0z
-                        d[13 * C + n] = b10 * r0x + b11 * r0y + b12 * r0z
-                        d[14 * C + n] = b20 * r0x + b21 * r0y + b22 * r0z
+                        d[0 * CS + n] = b00
+                        d[1 * CS + n] = b01
+                        d[2 * CS + n] = b02
+                        d[3 * CS + n] = b10
+                        d[4 * CS + n] = b11
+                        d[5 * CS + n] = b12
+                        d[6 * CS + n] = b20
+                        d[7 * CS + n] = b21
+                        d[8 * CS + n] = b22
+                        d[9 * CS + n] = sg * a00
+                        d[10 * CS + n] = sg * a10
+                        d[11 * CS + n] = sg * a20
+                        d[12 * CS + n] = b00 * r0x + b01 * r0y + b02 * r0z
+                        d[13 * CS + n] = b10 * r0x + b11 * r0y + b12 * r0z
+                        d[14 * CS + n] = b20 * r0x + b21 * r0y + b22 * r0z
                 elif aligned:
                     for n in range(m):
-                        s = sg * d[16 * C + n]
-                        c = d[17 * C + n]
-                        p00, p01, p02 = d[n], d[C + n], d[2 * C + n]
-                        p10, p11, p12 = d[3 * C + n], d[4 * C + n], d[5 * C + n]
-                        p20, p21, p22 = d[6 * C + n], d[7 * C + n], d[8 * C + n]
-                        a00 = p00 * x00 + p01 * x10 + p02 * x20
-                        a01 = p00 * x01 + p01 * x11 + p02 * x21
-                        a02 = p00 * x02 + p01 * x12 + p02 * x22
-                        a10 = p10 * x00 + p11 * x10 + p12 * x20
-                        a11 = p10 * x01 + p11 * x11 + p12 * x21
-                        a12 = p10 * x02 + p11 * x12 + p12 * x22
-                        a20 = p20 * x00 + p21 * x10 + p22 * x20
-                        a21 = p20 * x01 + p21 * x11 + p22 * x21
-                        a22 = p20 * x02 + p21 * x12 + p22 * x22
+                        s = sg * d[16 * CS + n]
+                        c = d[17 * CS + n]
+                        a00, a01, a02 = ra[n], ra[CS + n], ra[2 * CS + n]
+                        a10, a11, a12 = ra[3 * CS + n], ra[4 * CS + n], ra[5 * CS + n]
+                        a20, a21, a22 = ra[6 * CS + n], ra[7 * CS + n], ra[8 * CS + n]
                         b01 = a01
                         b02 = a02 * c + a00 * s
                         b00 = a00 * c - a02 * s
@@ -559,25 +554,25 @@ def batch_simd(qs, a0s, mf, out_com, out_j, level):  # pragma: no cover - compil
                         b21 = a21
                         b22 = a22 * c + a20 * s
                         b20 = a20 * c - a22 * s
-                        d[0 * C + n] = b00
-                        d[1 * C + n] = b01
-                        d[2 * C + n] = b02
-                        d[3 * C + n] = b10
-                        d[4 * C + n] = b11
-                        d[5 * C + n] = b12
-                        d[6 * C + n] = b20
-                        d[7 * C + n] = b21
-                        d[8 * C + n] = b22
-                        d[9 * C + n] = sg * a01
-                        d[10 * C + n] = sg * a11
-                        d[11 * C + n] = sg * a21
-                        d[12 * C + n] = b00 * r0x + b01 * r0y + b02 * r0z
-                        d[13 * C + n] = b10 * r0x + b11 * r0y + b12 * r0z
-                        d[14 * C + n] = b20 * r0x + b21 * r0y + b22 * r0z
+                        d[0 * CS + n] = b00
+                        d[1 * CS + n] = b01
+                        d[2 * CS + n] = b02
+                        d[3 * CS + n] = b10
+                        d[4 * CS + n] = b11
+                        d[5 * CS + n] = b12
+                        d[6 * CS + n] = b20
+                        d[7 * CS + n] = b21
+                        d[8 * CS + n] = b22
+                        d[9 * CS + n] = sg * a01
+                        d[10 * CS + n] = sg * a11
+                        d[11 * CS + n] = sg * a21
+                        d[12 * CS + n] = b00 * r0x + b01 * r0y + b02 * r0z
+                        d[13 * CS + n] = b10 * r0x + b11 * r0y + b12 * r0z
+                        d[14 * CS + n] = b20 * r0x + b21 * r0y + b22 * r0z
                 else:
                     for n in range(m):
-                        s = d[16 * C + n]
-                        c = d[17 * C + n]
+                        s = d[16 * CS + n]
+                        c = d[17 * CS + n]
                         v = 1.0 - c
                         m00 = c + v * ux * ux
                         m01 = v * ux * uy - s * uz
@@ -588,18 +583,9 @@ def batch_simd(qs, a0s, mf, out_com, out_j, level):  # pragma: no cover - compil
                         m20 = v * ux * uz - s * uy
                         m21 = v * uy * uz + s * ux
                         m22 = c + v * uz * uz
-                        p00, p01, p02 = d[n], d[C + n], d[2 * C + n]
-                        p10, p11, p12 = d[3 * C + n], d[4 * C + n], d[5 * C + n]
-                        p20, p21, p22 = d[6 * C + n], d[7 * C + n], d[8 * C + n]
-                        a00 = p00 * x00 + p01 * x10 + p02 * x20
-                        a01 = p00 * x01 + p01 * x11 + p02 * x21
-                        a02 = p00 * x02 + p01 * x12 + p02 * x22
-                        a10 = p10 * x00 + p11 * x10 + p12 * x20
-                        a11 = p10 * x01 + p11 * x11 + p12 * x21
-                        a12 = p10 * x02 + p11 * x12 + p12 * x22
-                        a20 = p20 * x00 + p21 * x10 + p22 * x20
-                        a21 = p20 * x01 + p21 * x11 + p22 * x21
-                        a22 = p20 * x02 + p21 * x12 + p22 * x22
+                        a00, a01, a02 = ra[n], ra[CS + n], ra[2 * CS + n]
+                        a10, a11, a12 = ra[3 * CS + n], ra[4 * CS + n], ra[5 * CS + n]
+                        a20, a21, a22 = ra[6 * CS + n], ra[7 * CS + n], ra[8 * CS + n]
                         b00 = a00 * m00 + a01 * m10 + a02 * m20
                         b01 = a00 * m01 + a01 * m11 + a02 * m21
                         b02 = a00 * m02 + a01 * m12 + a02 * m22
@@ -610,28 +596,28 @@ def batch_simd(qs, a0s, mf, out_com, out_j, level):  # pragma: no cover - compil
                         b21 = a20 * m01 + a21 * m11 + a22 * m21
                         b22 = a20 * m02 + a21 * m12 + a22 * m22
                         d[n] = b00
-                        d[C + n] = b01
-                        d[2 * C + n] = b02
-                        d[3 * C + n] = b10
-                        d[4 * C + n] = b11
-                        d[5 * C + n] = b12
-                        d[6 * C + n] = b20
-                        d[7 * C + n] = b21
-                        d[8 * C + n] = b22
-                        d[9 * C + n] = a00 * ux + a01 * uy + a02 * uz
-                        d[10 * C + n] = a10 * ux + a11 * uy + a12 * uz
-                        d[11 * C + n] = a20 * ux + a21 * uy + a22 * uz
-                        d[12 * C + n] = b00 * r0x + b01 * r0y + b02 * r0z
-                        d[13 * C + n] = b10 * r0x + b11 * r0y + b12 * r0z
-                        d[14 * C + n] = b20 * r0x + b21 * r0y + b22 * r0z
+                        d[CS + n] = b01
+                        d[2 * CS + n] = b02
+                        d[3 * CS + n] = b10
+                        d[4 * CS + n] = b11
+                        d[5 * CS + n] = b12
+                        d[6 * CS + n] = b20
+                        d[7 * CS + n] = b21
+                        d[8 * CS + n] = b22
+                        d[9 * CS + n] = a00 * ux + a01 * uy + a02 * uz
+                        d[10 * CS + n] = a10 * ux + a11 * uy + a12 * uz
+                        d[11 * CS + n] = a20 * ux + a21 * uy + a22 * uz
+                        d[12 * CS + n] = b00 * r0x + b01 * r0y + b02 * r0z
+                        d[13 * CS + n] = b10 * r0x + b11 * r0y + b12 * r0z
+                        d[14 * CS + n] = b20 * r0x + b21 * r0y + b22 * r0z
         for k in range(nb - 1, 0, -1):
             src = st[int(mf[k, 22])]
             dst = st[k]
-            for i in range(12 * C, 15 * C):
+            for i in range(12 * CS, 15 * CS):
                 src[i] += dst[i]
         shared = a0s.shape[0] == 1
         for n in range(m):
-            cx, cy, cz = st[0, 12 * C + n], st[0, 13 * C + n], st[0, 14 * C + n]
+            cx, cy, cz = st[0, 12 * CS + n], st[0, 13 * CS + n], st[0, 14 * CS + n]
             if level & 4:
                 a = a0s[0] if shared else a0s[start + n]
                 out_com[start + n, 0] = a[0, 0] * cx + a[0, 1] * cy + a[0, 2] * cz
@@ -642,29 +628,29 @@ def batch_simd(qs, a0s, mf, out_com, out_j, level):  # pragma: no cover - compil
                 out_com[start + n, 1] = cy
                 out_com[start + n, 2] = cz
         if level & 2:
-            # columns into jb (3 nq rows of C, vectorised), then out_j[n] rows contiguous
+            # columns into jb (3 nq rows of CS, vectorised), then out_j[n] rows contiguous
             for k in range(1, nb):
                 col = int(mf[k, 23])
                 d = st[k]
                 if int(mf[k, 24]) == 2:
                     for i in range(3):
                         for n in range(m):
-                            jb[(i * nq + col) * C + n] = d[(9 + i) * C + n]
+                            jb[(i * nq + col) * CS + n] = d[(9 + i) * CS + n]
                 else:
                     for n in range(m):
-                        ux_, uy_, uz_ = d[9 * C + n], d[10 * C + n], d[11 * C + n]
-                        sx, sy, sz = d[12 * C + n], d[13 * C + n], d[14 * C + n]
-                        jb[col * C + n] = uy_ * sz - uz_ * sy
-                        jb[(nq + col) * C + n] = uz_ * sx - ux_ * sz
-                        jb[(2 * nq + col) * C + n] = ux_ * sy - uy_ * sx
+                        ux_, uy_, uz_ = d[9 * CS + n], d[10 * CS + n], d[11 * CS + n]
+                        sx, sy, sz = d[12 * CS + n], d[13 * CS + n], d[14 * CS + n]
+                        jb[col * CS + n] = uy_ * sz - uz_ * sy
+                        jb[(nq + col) * CS + n] = uz_ * sx - ux_ * sz
+                        jb[(2 * nq + col) * CS + n] = ux_ * sy - uy_ * sx
             if level & 4:
                 for n in range(m):
                     o = out_j[start + n]
                     a = a0s[0] if shared else a0s[start + n]
                     for c in range(nq):
-                        jx = jb[c * C + n]
-                        jy = jb[(nq + c) * C + n]
-                        jz = jb[(2 * nq + c) * C + n]
+                        jx = jb[c * CS + n]
+                        jy = jb[(nq + c) * CS + n]
+                        jz = jb[(2 * nq + c) * CS + n]
                         o[0, c] = a[0, 0] * jx + a[0, 1] * jy + a[0, 2] * jz
                         o[1, c] = a[1, 0] * jx + a[1, 1] * jy + a[1, 2] * jz
                         o[2, c] = a[2, 0] * jx + a[2, 1] * jy + a[2, 2] * jz
@@ -674,5 +660,5 @@ def batch_simd(qs, a0s, mf, out_com, out_j, level):  # pragma: no cover - compil
                 for n in range(m):
                     base = (start + n) * width
                     for e in range(width):
-                        flat[base + e] = jb[e * C + n]
+                        flat[base + e] = jb[e * CS + n]
     return 0

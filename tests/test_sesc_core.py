@@ -427,11 +427,16 @@ def test_against_pinocchio():
         assert model.total_mass == pytest.approx(pin.computeTotalMass(pm), rel=1e-12)
 
 
+@pytest.mark.parametrize("zero_rpy", [False, True])  # and a fast path for X.R = I (rpy = 0)
 @pytest.mark.parametrize("aligned", [False, True])  # the batch has an axis-aligned fast path
 @pytest.mark.parametrize("scale", [1.0, 1e6])  # 1e6 rad takes the libm fallback
-def test_batch_over_several_chunks_equals_reference(scale, aligned):
+def test_batch_over_several_chunks_equals_reference(scale, aligned, zero_rpy):
     rng = np.random.default_rng(41)
-    text, _ = random_tree(rng, n_links=16, aligned_axes=aligned)
+    text, spec = random_tree(rng, n_links=16, aligned_axes=aligned)
+    if zero_rpy:  # most real joints (31 of TALOS's 32) have rpy = 0
+        for j in spec["joints"][::3]:
+            j["rpy"] = np.zeros(3)
+        text = to_urdf("zero_rpy", spec["links"], spec["joints"])
     model = sesc.Sesc(sesc.KinematicTree.from_urdf_string(text))
     qs = random_q(rng, model, n=150) * scale  # 64-wide chunks: two full, one partial
     a0s = random_rotation(rng, 150)
