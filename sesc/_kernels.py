@@ -403,7 +403,11 @@ def batch_simd(qs, a0s, mf, out_com, out_j, level):  # pragma: no cover - compil
             mu = mf[k, 21]
             src = st[par]
             d = st[k]
-            xid = x00 == 1.0 and x11 == 1.0 and x22 == 1.0  # unit diagonal: X.R is identity
+            # X.R exactly the identity (a unit diagonal is not enough in floating point: a 1e-9
+            # rad rpy has cos == 1.0 and sin == 1e-9)
+            xid = x00 == 1.0 and x11 == 1.0 and x22 == 1.0
+            xid = xid and x01 == 0.0 and x02 == 0.0 and x10 == 0.0
+            xid = xid and x12 == 0.0 and x20 == 0.0 and x21 == 0.0
             for n in range(m):
                 d[15 * CS + n] = qs[start + n, col]
             if int(mf[k, 24]) == 2:

@@ -436,6 +436,8 @@ def test_batch_over_several_chunks_equals_reference(scale, aligned, zero_rpy):
     if zero_rpy:  # most real joints (31 of TALOS's 32) have rpy = 0
         for j in spec["joints"][::3]:
             j["rpy"] = np.zeros(3)
+        for j in spec["joints"][1::3]:  # cos(1e-9) == 1.0 but X.R is not the identity
+            j["rpy"] = np.array([1e-9, -1e-9, 1e-9])
         text = to_urdf("zero_rpy", spec["links"], spec["joints"])
     model = sesc.Sesc(sesc.KinematicTree.from_urdf_string(text))
     qs = random_q(rng, model, n=150) * scale  # 64-wide chunks: two full, one partial
