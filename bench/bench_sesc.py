@@ -1,11 +1,20 @@
 """Benchmark: sesc (numba) against Pinocchio for CoM + CoM Jacobian, run by hand.
 
-    .venv/bin/python bench/bench_sesc.py [--batch 10000] [--quick]
+    .venv/bin/python bench/bench_sesc.py [--batch 10000] [--quick] [--fetch] [--only NAME]
 
-Models: a generated 31-DOF humanoid-like tree (bench/humanoid30.urdf, written if absent) and
-robot_emu/hoap3.urdf if it exists. Prints medians (time.perf_counter_ns, warm-up excluded) and
-the ratios: single configuration ours / pinocchio (target <= 1.0) and batch per configuration
-pinocchio-loop / ours (target >= 10).
+Models: a generated 31-DOF humanoid-like tree (bench/humanoid30.urdf, written if absent),
+robot_emu/hoap3.urdf and TALOS (talos_reduced.urdf, 32 DOF, from the example-robot-data corpus
+cache of sesc.corpus; `--fetch` fetches it, else TALOS is skipped with a message). Everything
+is measured side by side in one process, the two sides alternating block by block; medians
+(time.perf_counter_ns, warm-up excluded). Ratios and their targets:
+  - convenience / hot path: Sesc.com_and_jacobian(q) against sesc.com_jacobian(model, data, q)
+    (which leaves the CoM in data.com); also Sesc.com / com_jacobian against the free ones
+    (target <= 1.2);
+  - hot path / Pinocchio's jacobianCenterOfMass (target <= 1.0);
+  - batch: a Python loop over Pinocchio / sesc.com_and_jacobian_batch per configuration
+    (target >= 10; also shown on one thread).
+Agreement with Pinocchio is checked first on the whole robot (Pinocchio keeps the root link's
+inertia in model.inertias[0], outside data.com: added back).
 """
 
 from __future__ import annotations
@@ -132,10 +141,29 @@ def _pin_q(pin_model, model, q):
     return pq
 
 
+def _pin_whole_robot(pin, pm, pd, pq, iv):
+    """Pinocchio's CoM and Jacobian of the whole robot (root link included), our joint order."""
+    jac = np.reshape(pin.jacobianCenterOfMass(pm, pd, pq), (3, -1))[:, iv]
+    m, m0 = float(pd.mass[0]), pm.inertias[0].mass
+    com = (m * pd.com[0] + m0 * pm.inertias[0].lever) / (m + m0)
+    return com, jac * (m / (m + m0))
+
+
+def _verdict(value: float, target: float, at_most: bool) -> str:
+    ok = value <= target if at_most else value >= target
+    return f"(target {'<=' if at_most else '>='} {target:g}: {'met' if ok else 'NOT met'})"
+
+
 def bench_model(label: str, path: str, n_batch: int, calls: int, rounds: int) -> list[str]:
+    import warnings
+
     import pinocchio as pin
 
-    model = sesc.Sesc(sesc.KinematicTree.from_urdf(path))
+    import sesc.algorithms as alg
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", sesc.UrdfWarning)  # TALOS has point masses
+        model = sesc.Sesc(sesc.KinematicTree.from_urdf(path))
     data = model.create_data()
     pm = pin.buildModelFromUrdf(path)
     pd = pm.createData()
@@ -146,20 +174,32 @@ def bench_model(label: str, path: str, n_batch: int, calls: int, rounds: int) ->
     pqs = np.array([_pin_q(pm, model, q) for q in qs])
     iv = [pm.joints[pm.getJointId(n)].idx_v for n in model.joint_names]
 
-    # agreement first (Pinocchio leaves the root link's own mass out of its CoM)
-    root_mass = model.total_mass - pin.computeTotalMass(pm)
-    j_ref = pin.jacobianCenterOfMass(pm, pd, pqs[0])
-    agree = (
-        np.abs(model.com_jacobian(qs[0]) - j_ref[:, iv]).max() if abs(root_mass) < 1e-12 else None
-    )
+    com_ref, j_ref = _pin_whole_robot(pin, pm, pd, pqs[0], iv)
+    c_ours, j_ours = model.com_and_jacobian(qs[0])
+    agree = max(np.abs(c_ours - com_ref).max(), np.abs(j_ours - j_ref).max())
 
     q, pq = qs[0].copy(), pqs[0].copy()
-    ours, theirs = _paired_median_ns(
+    hot, theirs = _paired_median_ns(
         sesc.com_jacobian, (model, data, q), pin.jacobianCenterOfMass, (pm, pd, pq), calls, rounds
     )
+    conv_both, hot_both = _paired_median_ns(
+        model.com_and_jacobian, (q,), sesc.com_jacobian, (model, data, q), calls, rounds
+    )
+    conv_com, hot_com = _paired_median_ns(
+        model.com, (q,), sesc.com, (model, data, q), calls, rounds // 2
+    )
+    conv_jac, hot_jac = _paired_median_ns(
+        model.com_jacobian, (q,), sesc.com_jacobian, (model, data, q), calls, rounds // 2
+    )
+
+    def two_methods(x):
+        model.com(x)
+        model.com_jacobian(x)
+
+    two, _ = _paired_median_ns(two_methods, (q,), two_methods, (q,), calls // 2, rounds // 4)
 
     feet = [n for n in model.frame_names if "sole" in n.lower() or "foot" in n.lower()]
-    chest = [n for n in model.frame_names if "chest" in n.lower() or "waist_roll" in n.lower()]
+    chest = [n for n in model.frame_names if "chest" in n.lower() or "torso" in n.lower()]
     foot, top = (feet or model.frame_names[-1:])[0], (chest or model.frame_names[:1])[0]
     fid_f, fid_c = model.frame_id(foot), model.frame_id(top)
 
@@ -178,11 +218,15 @@ def bench_model(label: str, path: str, n_batch: int, calls: int, rounds: int) ->
         for i in range(batch.shape[0]):
             pin_out[i] = pin.jacobianCenterOfMass(pm, pd, batch[i])
 
-    def ours_fresh(batch):
-        return sesc.com_and_jacobian_batch(model, batch)
-
     def ours_out(batch):
         return sesc.com_and_jacobian_batch(model, batch, out=our_out)
+
+    def ours_one_thread(batch):
+        saved, alg.PARALLEL_MIN_BATCH = alg.PARALLEL_MIN_BATCH, 1 << 62
+        try:
+            return sesc.com_and_jacobian_batch(model, batch, out=our_out)
+        finally:
+            alg.PARALLEL_MIN_BATCH = saved
 
     n_small = min(n_batch, 2000)
     big_rounds = max(3, rounds // 10)
@@ -190,29 +234,70 @@ def bench_model(label: str, path: str, n_batch: int, calls: int, rounds: int) ->
     our_batch, pin_batch = _paired_median_ns(
         ours_out, (qs,), pin_loop, (pqs[:n_small],), 1, big_rounds
     )
-    fresh, _ = _paired_median_ns(ours_fresh, (qs,), ours_fresh, (qs,), 1, big_rounds // 2 + 1)
-    our_batch, pin_batch, fresh = our_batch / n_batch, pin_batch / n_small, fresh / n_batch
+    one, pin_batch1 = _paired_median_ns(
+        ours_one_thread, (qs,), pin_loop, (pqs[:n_small],), 1, big_rounds
+    )
+    our_batch, one = our_batch / n_batch, one / n_batch
+    pin_batch = min(pin_batch, pin_batch1) / n_small
     rows = [
-        f"{label}: {model.nq} DOF, {model.nb} bodies, {model.nframes} frames"
-        + (f", max |J - J_pin| = {agree:.1e}" if agree is not None else ""),
-        f"  single CoM+Jacobian   ours {ours / 1e3:7.2f} us   pinocchio {theirs / 1e3:7.2f} us"
-        f"   ratio ours/pin {ours / theirs:5.2f}  (target <= 1.0)",
-        f"  batch of {n_batch:<6d}      ours {our_batch / 1e3:7.3f} us/q "
-        f"pinocchio loop {pin_batch / 1e3:7.2f} us/q   speed-up {pin_batch / our_batch:6.1f}x"
-        "  (target >= 10; both into preallocated outputs)",
-        f"  batch, fresh outputs  ours {fresh / 1e3:7.3f} us/q"
-        f"   speed-up {pin_batch / fresh:6.1f}x (includes the page faults of new arrays)",
+        f"{label}: {model.nq} DOF, {model.nb} bodies, {model.nframes} frames, whole-robot "
+        f"max |CoM, J - Pinocchio| = {agree:.1e}",
+        f"  convenience  Sesc.com_and_jacobian {conv_both / 1e3:6.2f} us   hot path "
+        f"sesc.com_jacobian {hot_both / 1e3:6.2f} us   ratio {conv_both / hot_both:5.2f} "
+        + _verdict(conv_both / hot_both, 1.2, True),
+        f"               Sesc.com {conv_com / 1e3:6.2f} / sesc.com {hot_com / 1e3:6.2f} us "
+        f"= {conv_com / hot_com:4.2f}   Sesc.com_jacobian {conv_jac / 1e3:6.2f} / "
+        f"{hot_jac / 1e3:6.2f} us = {conv_jac / hot_jac:4.2f}   Sesc.com + Sesc.com_jacobian "
+        f"{two / 1e3:6.2f} us",
+        f"  hot path     sesc.com_jacobian {hot / 1e3:6.2f} us   pinocchio "
+        f"{theirs / 1e3:6.2f} us   ratio {hot / theirs:5.2f} " + _verdict(hot / theirs, 1.0, True),
+        f"  batch {n_batch:<6d} ours {our_batch / 1e3:6.3f} us/q   Python loop over Pinocchio "
+        f"{pin_batch / 1e3:6.2f} us/q   speed-up {pin_batch / our_batch:5.1f}x "
+        + _verdict(pin_batch / our_batch, 10, False)
+        + f"; one thread {one / 1e3:6.3f} us/q = {pin_batch / one:4.1f}x",
         f"  controller set (fk, com, J, foot placement + Jacobian, chest placement): "
         f"{ctrl / 1e3:.2f} us  (target < 50)",
     ]
     return rows
 
 
+def _talos(fetch: bool) -> str | None:
+    from sesc import corpus
+
+    try:
+        root = corpus.example_robot_data(fetch=fetch)
+    except corpus.CorpusUnavailable as exc:
+        print(f"(skipping TALOS: {exc}; run with --fetch to fetch the corpus)")
+        return None
+    return str(root / "talos_data" / "robots" / "talos_reduced.urdf")
+
+
+def _machine() -> str:
+    cpu = "?"
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            cpu = next(line.split(":", 1)[1].strip() for line in fh if "model name" in line)
+    except (OSError, StopIteration):
+        pass
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    return f"{cpu}, {os.cpu_count()} cores, load average {load}"
+
+
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n  .venv/bin/python bench/bench_sesc.py --fetch\n"
+        "  .venv/bin/python bench/bench_sesc.py --quick --only talos",
+    )  # fmt: skip
     parser.add_argument("--batch", type=int, default=10000, help="batch size (default 10000)")
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    parser.add_argument("--fetch", action="store_true", help="fetch the URDF corpus (TALOS)")
+    parser.add_argument(
+        "--only", choices=("humanoid30", "hoap3", "talos"), help="benchmark one model only"
+    )
     args = parser.parse_args()
+    if args.batch < 1:
+        parser.error(f"--batch {args.batch}: expected a positive number of configurations")
     calls, rounds = (200, 20) if args.quick else (2000, 60)
     if not os.path.exists(HUMANOID):
         with open(HUMANOID, "w", encoding="utf-8") as fh:
@@ -222,13 +307,16 @@ def main() -> int:
         models.append(("hoap3", os.path.normpath(HOAP3)))
     else:
         print(f"(skipping HOAP-3: {os.path.normpath(HOAP3)} not found)")
-    print(
-        f"OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '(unset)')}, medians of "
-        f"{rounds} rounds x {calls} calls"
-    )
+    talos = _talos(args.fetch) if args.only in (None, "talos") else None
+    if talos:
+        models.append(("talos", talos))
+    if args.only:
+        models = [m for m in models if m[0] == args.only]
+    print(f"{_machine()}; medians of {rounds} rounds x {calls} calls")
     for label, path in models:
         for row in bench_model(label, path, args.batch, calls, rounds):
             print(row)
+    print(f"end: {_machine()}")
     return 0
 
 

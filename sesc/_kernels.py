@@ -241,25 +241,40 @@ def update(q, a0, mf, buf, level):  # pragma: no cover - compiled
     return 0
 
 
-#: Header of a bound workspace (see update_bound): [nb, identity (9), mf (26 nb), Data buffer].
+#: Header of a bound workspace (see update_out): [nb, identity (9), mf (26 nb), Data buffer].
 WS_HEAD = 10
 
 
 @njit(
-    "int64(float64[::1], float64[::1], int64)",
+    "int64(float64[::1], float64[::1], float64[::1], float64[:, ::1], int64)",
     cache=True,
     boundscheck=False,
     fastmath={"contract"},
 )
-def update_bound(q, ws, level):  # pragma: no cover - compiled
-    """`update` on a workspace that carries its model (Sesc's per-thread internal Data): three
-    arguments instead of five, so numba's dispatch costs less. ws = [nb, identity 3x3 (9),
-    mf (nb x 26), Data buffer]."""
+def update_out(q, ws, com_out, jac_out, level):  # pragma: no cover - compiled
+    """`update` on a workspace that carries its model (Sesc's per-thread internal one), then
+    the CoM into com_out (3,) and, if level & 2, the Jacobian into jac_out (3, nq): the
+    convenience methods' single call. ws = [nb, identity 3x3 (9), mf (nb x 26), Data buffer]."""
     nb = int(ws[0])
-    o_buf = 10 + 26 * nb
-    a0 = ws[1:10].reshape((3, 3))
-    mf = ws[10:o_buf].reshape((nb, 26))
-    return update(q, a0, mf, ws[o_buf:], level)
+    nq = nb - 1
+    o_buf = WS_HEAD + 26 * nb
+    if com_out.shape[0] != 3:
+        return 7
+    if level & 2 and (jac_out.shape[0] != 3 or jac_out.shape[1] != nq):
+        return 7
+    buf = ws[o_buf:]
+    code = update(q, ws[1:10].reshape((3, 3)), ws[10:o_buf].reshape((nb, 26)), buf, level)
+    if code:
+        return code
+    o_com = 18 * nb
+    for i in range(3):
+        com_out[i] = buf[o_com + i]
+    if level & 2:
+        o_j = o_com + 6
+        for i in range(3):
+            for c in range(nq):
+                jac_out[i, c] = buf[o_j + i * nq + c]
+    return 0
 
 
 @njit(

@@ -14,15 +14,22 @@ r_k gains mu_j X_j.R a_j q_j with mu_j = M_sub(j) / M. Then CoM = sum_k R_k r_k 
 
 from __future__ import annotations
 
+import sys
 import threading
 
 import numpy as np
 
 from sesc._kernels import LEVEL_COM, LEVEL_JAC, LEVEL_NO_POS, WS_HEAD
-from sesc._kernels import update_bound as _BOUND
+from sesc._kernels import update_out as _OUT
 from sesc.errors import SescInputError
 from sesc.spatial import homogeneous, inverse
 from sesc.tree import KinematicTree
+
+# An output array of the convenience methods is free for reuse when only its ring slot, the
+# local name and getrefcount's argument refer to it: no caller, and no view of it, is alive.
+# Elsewhere than CPython (no getrefcount) every call allocates.
+_refs = getattr(sys, "getrefcount", lambda obj: -1)
+_FREE = 3
 
 # Column layout of the packed model arrays (see sesc._kernels).
 MI_PARENT, MI_QIDX, MI_TYPE, MI_WIDTH = 0, 1, 2, 3
@@ -263,51 +270,62 @@ class Sesc:
 
     # -- convenience methods (a per-thread internal Data; results are fresh copies) -------------
     def _thread_data(self) -> Data:
-        """This thread's internal Data (created on first use in the thread)."""
+        """This thread's internal Data and output rings (created on first use in the thread)."""
         try:
             return self._tls.data
         except AttributeError:
             pass
-        nb = self.nb
-        size = _layout(nb, self.nq, self.nframes)["size"]
-        ws = np.zeros(WS_HEAD + 26 * nb + size)  # the model travels with the buffer (one arg)
+        nb, nq = self.nb, self.nq
+        size = _layout(nb, nq, self.nframes)["size"]
+        ws = np.zeros(WS_HEAD + 26 * nb + size)  # the model travels with the buffer
         ws[0] = nb
         ws[1:10] = np.eye(3).ravel()
         ws[WS_HEAD : WS_HEAD + 26 * nb] = self._mf.ravel()
-        data = Data(self, ws[WS_HEAD + 26 * nb :])
-        self._tls.hot = (ws, data.com, data.Jcom)
-        self._tls.data = data
-        return data
+        tls = self._tls
+        # Output rings: [index, arrays...]. A ring's arrays are handed out again only when
+        # nobody else holds them (see _free).
+        tls.both = (ws, [1, np.empty(3), np.empty((3, nq)), np.empty(3), np.empty((3, nq))])
+        tls.com = (ws, [1, np.empty(3), np.empty(3)], np.empty((3, nq)))
+        tls.jac = (ws, [1, np.empty((3, nq)), np.empty((3, nq))], np.empty(3))
+        tls.data = Data(self, ws[WS_HEAD + 26 * nb :])
+        return tls.data
 
     def com(self, q: np.ndarray, base_rotation: np.ndarray | None = None) -> np.ndarray:
         """CoM (m), root frame (eq. 7), or gravity frame A0 @ com with `base_rotation` = A0
-        (eq. 11). q (n,) -> new (3,); q (N, n) -> new (N, 3); base_rotation (3, 3) or
-        (N, 3, 3). Thread-safe (a Data per thread); the 1 ms loop may use it: it costs the
-        free `sesc.com(model, data, q)` plus one small copy."""
+        (eq. 11). q (n,) -> (3,); q (N, n) -> (N, 3); base_rotation (3, 3) or (N, 3, 3).
+        Results are yours (see com_and_jacobian); thread-safe."""
         if base_rotation is None:
             try:
-                ws, com, _ = self._tls.hot
-                code = _BOUND(q, ws, LEVEL_COM | LEVEL_NO_POS)
+                ws, ring, jac = self._tls.com
+                k = ring[0] = 3 - ring[0]
+                c = ring[k]
+                if _refs(c) != _FREE:
+                    c = ring[k] = np.empty(3)
+                code = _OUT(q, ws, c, jac, LEVEL_COM | LEVEL_NO_POS)
             except (TypeError, AttributeError):
                 return self._slow("com", q, None)
             if code:
                 return self._slow("com", q, None)
-            return com.copy()
+            return c
         return self._slow("com", q, base_rotation)
 
     def com_jacobian(self, q: np.ndarray, base_rotation: np.ndarray | None = None) -> np.ndarray:
         """dCoM/dq (3, n) (eq. 8/9), rotated by `base_rotation` when given; batch q (N, n) ->
-        (N, 3, n). A new array; thread-safe. Needs the CoM too? `com_and_jacobian` gives both
-        from one pass."""
+        (N, 3, n). Yours (see com_and_jacobian); thread-safe. Need the CoM too?
+        `com_and_jacobian` gives both from one pass."""
         if base_rotation is None:
             try:
-                ws, _, jac = self._tls.hot
-                code = _BOUND(q, ws, LEVEL_COM | LEVEL_JAC | LEVEL_NO_POS)
+                ws, ring, c = self._tls.jac
+                k = ring[0] = 3 - ring[0]
+                jac = ring[k]
+                if _refs(jac) != _FREE:
+                    jac = ring[k] = np.empty((3, self.nq))
+                code = _OUT(q, ws, c, jac, LEVEL_COM | LEVEL_JAC | LEVEL_NO_POS)
             except (TypeError, AttributeError):
                 return self._slow("com_jacobian", q, None)
             if code:
                 return self._slow("com_jacobian", q, None)
-            return jac.copy()
+            return jac
         return self._slow("com_jacobian", q, base_rotation)
 
     def com_and_jacobian(
@@ -316,18 +334,28 @@ class Sesc:
         """(CoM (3,) m, dCoM/dq (3, n)) from one pass, root frame (or gravity frame with
         `base_rotation` = A0); q (N, n) -> ((N, 3), (N, 3, n)) through the batch kernel.
 
-        New arrays, safe to keep. Thread-safe: each thread gets its own internal Data (a
-        `threading.local`), so no lock and no shared buffer; the cost is the hot path
-        (`sesc.com_jacobian(model, data, q)`, which returns views) plus two small copies."""
+        The arrays are yours: no later call changes them while you (or any view of them) hold
+        them. Once you let them go, a later call in the same thread may fill them again
+        instead of allocating new ones (CPython's reference count tells): a loop such as
+        ``c, J = model.com_and_jacobian(q)`` allocates nothing, and costs within about 1.2x
+        of the hot path `sesc.com_jacobian(model, data, q)` (bench/bench_sesc.py).
+        Thread-safe: each thread has its own internal Data and arrays (`threading.local`),
+        so no lock is taken and no buffer is shared."""
         if base_rotation is None:
             try:
-                ws, com, jac = self._tls.hot
-                code = _BOUND(q, ws, LEVEL_COM | LEVEL_JAC | LEVEL_NO_POS)
+                ws, ring = self._tls.both
+                k = ring[0] = 4 - ring[0]  # two pairs, used in turn: 1, 3, 1, ...
+                c = ring[k]
+                jac = ring[k + 1]
+                if _refs(c) != _FREE or _refs(jac) != _FREE:
+                    c = ring[k] = np.empty(3)
+                    jac = ring[k + 1] = np.empty((3, self.nq))
+                code = _OUT(q, ws, c, jac, LEVEL_COM | LEVEL_JAC | LEVEL_NO_POS)
             except (TypeError, AttributeError):
                 return self._slow("both", q, None)
             if code:
                 return self._slow("both", q, None)
-            return com.copy(), jac.copy()
+            return c, jac
         return self._slow("both", q, base_rotation)
 
     def _slow(self, what: str, q: object, base_rotation: object):

@@ -55,14 +55,41 @@ def test_methods_return_fresh_arrays_that_later_calls_leave_alone():
     c1, j1 = model.com_and_jacobian(q1)
     c1b, j1b = model.com(q1), model.com_jacobian(q1)
     keep = c1.copy(), j1.copy(), c1b.copy(), j1b.copy()
-    model.com_and_jacobian(q2)
-    model.com(q2)
-    model.com_jacobian(q2)
+    for _ in range(3):  # the rings turn over: held arrays are never handed out again
+        model.com_and_jacobian(q2)
+        model.com(q2)
+        model.com_jacobian(q2)
     for got, want in zip((c1, j1, c1b, j1b), keep, strict=True):
         np.testing.assert_array_equal(got, want)
     assert not np.shares_memory(c1, j1) and not np.shares_memory(c1, c1b)
     c1[:] = 99.0  # writing into a result changes nothing inside the model
     np.testing.assert_allclose(model.com(q1), keep[0])
+
+
+@pytest.mark.parametrize("method", ["com", "com_jacobian", "com_and_jacobian"])
+def test_a_view_or_one_of_the_pair_keeps_a_result_alive(method):
+    """Reuse needs every reference gone: views, one half of the pair, a list of results."""
+    model = _model(66)
+    rng = np.random.default_rng(66)
+    qs = _q(rng, model, 6)
+    fn = getattr(model, method)
+    want = [fn(q) for q in qs]  # a list of results: all distinct, all right
+    want = [tuple(w.copy() for w in x) if isinstance(x, tuple) else x.copy() for x in want]
+    first = fn(qs[0])
+    held = first[1] if method == "com_and_jacobian" else first
+    view = held[..., :2]  # only a view survives
+    del first, held
+    half = fn(qs[1])[0] if method == "com_and_jacobian" else None  # the CoM alone is kept
+    for _ in range(4):
+        fn(qs[2])
+    ref0 = want[0][1] if method == "com_and_jacobian" else want[0]
+    np.testing.assert_array_equal(view, ref0[..., :2])
+    if half is not None:
+        np.testing.assert_array_equal(half, want[1][0])
+    got = [fn(q) for q in qs]
+    for g, w in zip(got, want, strict=True):
+        for a, b in zip(g, w, strict=True) if isinstance(g, tuple) else [(g, w)]:
+            np.testing.assert_array_equal(a, b)
 
 
 def test_each_thread_has_its_own_internal_data():
