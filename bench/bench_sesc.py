@@ -5,8 +5,9 @@
 Models: a generated 31-DOF humanoid-like tree (bench/humanoid30.urdf, written if absent),
 robot_emu/hoap3.urdf and TALOS (talos_reduced.urdf, 32 DOF, from the example-robot-data corpus
 cache of sesc.corpus; `--fetch` fetches it, else TALOS is skipped with a message). Everything
-is measured side by side in one process, the two sides alternating block by block; medians
-(time.perf_counter_ns, warm-up excluded). Ratios and their targets:
+is measured side by side in one process, the two sides alternating block by block; medians of
+this thread's CPU time (time.thread_time_ns, so a loaded machine's preemptions do not count;
+the batch split across the cores in wall time), warm-up excluded. Ratios and their targets:
   - convenience / hot path: Sesc.com_and_jacobian(q) against sesc.com_jacobian(model, data, q)
     (which leaves the CoM in data.com); also Sesc.com / com_jacobian against the free ones
     (target <= 1.2);
@@ -114,19 +115,20 @@ def humanoid_urdf() -> str:
 
 
 def _paired_median_ns(
-    fa, aa, fb, ab, calls: int, rounds: int, stat=np.median
+    fa, aa, fb, ab, calls: int, rounds: int, stat=np.median, clock=time.thread_time_ns
 ) -> tuple[float, float]:
     """Median (or `stat`) per-call times of fa(*aa) and fb(*ab) over `rounds` blocks of `calls`
     calls each, the two alternating block by block (fair under a varying machine load); one
-    warm-up block each is excluded."""
+    warm-up block each is excluded. `clock`: this thread's CPU time by default (time the
+    scheduler gives other jobs is not counted), time.perf_counter_ns for wall time."""
     out: tuple[list[float], list[float]] = ([], [])
     for rnd in range(rounds + 1):
         for idx, (fn, args) in enumerate(((fa, aa), (fb, ab))):
-            t0 = time.perf_counter_ns()
+            t0 = clock()
             for _ in range(calls):
                 fn(*args)
             if rnd:
-                out[idx].append((time.perf_counter_ns() - t0) / calls)
+                out[idx].append((clock() - t0) / calls)
     return float(stat(out[0])), float(stat(out[1]))
 
 
@@ -231,14 +233,15 @@ def bench_model(label: str, path: str, n_batch: int, calls: int, rounds: int) ->
     n_small = min(n_batch, 2000)
     big_rounds = max(3, rounds // 10)
     ctrl, _ = _paired_median_ns(ctrl_set, (), ctrl_set, (), calls // 4, rounds // 2)
+    wall = time.perf_counter_ns  # the batch splits across the cores: wall time
     our_batch, pin_batch = _paired_median_ns(
-        ours_out, (qs,), pin_loop, (pqs[:n_small],), 1, big_rounds
+        ours_out, (qs,), pin_loop, (pqs[:n_small],), 1, big_rounds, clock=wall
     )
     one, pin_batch1 = _paired_median_ns(
         ours_one_thread, (qs,), pin_loop, (pqs[:n_small],), 1, big_rounds
     )
-    our_batch, one = our_batch / n_batch, one / n_batch
-    pin_batch = min(pin_batch, pin_batch1) / n_small
+    our_batch, pin_batch = our_batch / n_batch, pin_batch / n_small
+    one, pin_batch1 = one / n_batch, pin_batch1 / n_small
     rows = [
         f"{label}: {model.nq} DOF, {model.nb} bodies, {model.nframes} frames, whole-robot "
         f"max |CoM, J - Pinocchio| = {agree:.1e}",
@@ -254,7 +257,9 @@ def bench_model(label: str, path: str, n_batch: int, calls: int, rounds: int) ->
         f"  batch {n_batch:<6d} ours {our_batch / 1e3:6.3f} us/q   Python loop over Pinocchio "
         f"{pin_batch / 1e3:6.2f} us/q   speed-up {pin_batch / our_batch:5.1f}x "
         + _verdict(pin_batch / our_batch, 10, False)
-        + f"; one thread {one / 1e3:6.3f} us/q = {pin_batch / one:4.1f}x",
+        + " (wall time, the cores shared)",
+        f"  batch on one thread (CPU time) ours {one / 1e3:6.3f} us/q   Pinocchio loop "
+        f"{pin_batch1 / 1e3:6.2f} us/q   speed-up {pin_batch1 / one:5.1f}x",
         f"  controller set (fk, com, J, foot placement + Jacobian, chest placement): "
         f"{ctrl / 1e3:.2f} us  (target < 50)",
     ]
@@ -312,7 +317,10 @@ def main() -> int:
         models.append(("talos", talos))
     if args.only:
         models = [m for m in models if m[0] == args.only]
-    print(f"{_machine()}; medians of {rounds} rounds x {calls} calls")
+    print(
+        f"{_machine()}; medians of {rounds} rounds x {calls} calls, in this thread's CPU time "
+        "(the parallel batch in wall time)"
+    )
     for label, path in models:
         for row in bench_model(label, path, args.batch, calls, rounds):
             print(row)

@@ -647,37 +647,53 @@ def batch_simd(qs, a0s, mf, out_com, out_j, level):  # pragma: no cover - compil
                 out_com[start + n, 1] = cy
                 out_com[start + n, 2] = cz
         if level & 2:
-            # columns into jb (3 nq rows of CS, vectorised), then out_j[n] rows contiguous
-            for k in range(1, nb):
-                col = int(mf[k, 23])
-                d = st[k]
-                if int(mf[k, 24]) == 2:
-                    for i in range(3):
+            if level & 4 == 0:  # straight into out_j, no transpose
+                for k in range(1, nb):
+                    col = int(mf[k, 23])
+                    d = st[k]
+                    if int(mf[k, 24]) == 2:
+                        for i in range(3):
+                            for n in range(m):
+                                out_j[start + n, i, col] = d[(9 + i) * CS + n]
+                    else:
                         for n in range(m):
-                            jb[(i * nq + col) * CS + n] = d[(9 + i) * CS + n]
-                else:
-                    for n in range(m):
-                        ux_, uy_, uz_ = d[9 * CS + n], d[10 * CS + n], d[11 * CS + n]
-                        sx, sy, sz = d[12 * CS + n], d[13 * CS + n], d[14 * CS + n]
-                        jb[col * CS + n] = uy_ * sz - uz_ * sy
-                        jb[(nq + col) * CS + n] = uz_ * sx - ux_ * sz
-                        jb[(2 * nq + col) * CS + n] = ux_ * sy - uy_ * sx
-            if level & 4:
-                for n in range(m):
-                    o = out_j[start + n]
-                    a = a0s[0] if shared else a0s[start + n]
-                    for c in range(nq):
-                        jx = jb[c * CS + n]
-                        jy = jb[(nq + c) * CS + n]
-                        jz = jb[(2 * nq + c) * CS + n]
-                        o[0, c] = a[0, 0] * jx + a[0, 1] * jy + a[0, 2] * jz
-                        o[1, c] = a[1, 0] * jx + a[1, 1] * jy + a[1, 2] * jz
-                        o[2, c] = a[2, 0] * jx + a[2, 1] * jy + a[2, 2] * jz
+                            ux_, uy_, uz_ = d[9 * CS + n], d[10 * CS + n], d[11 * CS + n]
+                            sx, sy, sz = d[12 * CS + n], d[13 * CS + n], d[14 * CS + n]
+                            out_j[start + n, 0, col] = uy_ * sz - uz_ * sy
+                            out_j[start + n, 1, col] = uz_ * sx - ux_ * sz
+                            out_j[start + n, 2, col] = ux_ * sy - uy_ * sx
             else:
-                flat = out_j.reshape(-1)
-                width = 3 * nq
-                for n in range(m):
-                    base = (start + n) * width
-                    for e in range(width):
-                        flat[base + e] = jb[e * CS + n]
+                # columns into jb (3 nq rows of CS, vectorised), then out_j[n] rows contiguous
+                for k in range(1, nb):
+                    col = int(mf[k, 23])
+                    d = st[k]
+                    if int(mf[k, 24]) == 2:
+                        for i in range(3):
+                            for n in range(m):
+                                jb[(i * nq + col) * CS + n] = d[(9 + i) * CS + n]
+                    else:
+                        for n in range(m):
+                            ux_, uy_, uz_ = d[9 * CS + n], d[10 * CS + n], d[11 * CS + n]
+                            sx, sy, sz = d[12 * CS + n], d[13 * CS + n], d[14 * CS + n]
+                            jb[col * CS + n] = uy_ * sz - uz_ * sy
+                            jb[(nq + col) * CS + n] = uz_ * sx - ux_ * sz
+                            jb[(2 * nq + col) * CS + n] = ux_ * sy - uy_ * sx
+                if level & 4:
+                    for n in range(m):
+                        o = out_j[start + n]
+                        a = a0s[0] if shared else a0s[start + n]
+                        for c in range(nq):
+                            jx = jb[c * CS + n]
+                            jy = jb[(nq + c) * CS + n]
+                            jz = jb[(2 * nq + c) * CS + n]
+                            o[0, c] = a[0, 0] * jx + a[0, 1] * jy + a[0, 2] * jz
+                            o[1, c] = a[1, 0] * jx + a[1, 1] * jy + a[1, 2] * jz
+                            o[2, c] = a[2, 0] * jx + a[2, 1] * jy + a[2, 2] * jz
+                else:
+                    flat = out_j.reshape(-1)
+                    width = 3 * nq
+                    for n in range(m):
+                        base = (start + n) * width
+                        for e in range(width):
+                            flat[base + e] = jb[e * CS + n]
     return 0

@@ -30,6 +30,8 @@ from sesc.tree import KinematicTree
 # Elsewhere than CPython (no getrefcount) every call allocates.
 _refs = getattr(sys, "getrefcount", lambda obj: -1)
 _FREE = 3
+_L_COM = LEVEL_COM | LEVEL_NO_POS  # the methods need no body positions
+_L_BOTH = LEVEL_COM | LEVEL_JAC | LEVEL_NO_POS
 
 # Column layout of the packed model arrays (see sesc._kernels).
 MI_PARENT, MI_QIDX, MI_TYPE, MI_WIDTH = 0, 1, 2, 3
@@ -301,7 +303,7 @@ class Sesc:
                 c = ring[k]
                 if _refs(c) != _FREE:
                     c = ring[k] = np.empty(3)
-                code = _OUT(q, ws, c, jac, LEVEL_COM | LEVEL_NO_POS)
+                code = _OUT(q, ws, c, jac, _L_COM)
             except (TypeError, AttributeError):
                 return self._slow("com", q, None)
             if code:
@@ -320,7 +322,7 @@ class Sesc:
                 jac = ring[k]
                 if _refs(jac) != _FREE:
                     jac = ring[k] = np.empty((3, self.nq))
-                code = _OUT(q, ws, c, jac, LEVEL_COM | LEVEL_JAC | LEVEL_NO_POS)
+                code = _OUT(q, ws, c, jac, _L_BOTH)
             except (TypeError, AttributeError):
                 return self._slow("com_jacobian", q, None)
             if code:
@@ -350,7 +352,7 @@ class Sesc:
                 if _refs(c) != _FREE or _refs(jac) != _FREE:
                     c = ring[k] = np.empty(3)
                     jac = ring[k + 1] = np.empty((3, self.nq))
-                code = _OUT(q, ws, c, jac, LEVEL_COM | LEVEL_JAC | LEVEL_NO_POS)
+                code = _OUT(q, ws, c, jac, _L_BOTH)
             except (TypeError, AttributeError):
                 return self._slow("both", q, None)
             if code:
