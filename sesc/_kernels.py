@@ -246,21 +246,20 @@ WS_HEAD = 10
 
 
 @njit(
-    "int64(float64[::1], float64[::1], float64[::1], float64[:, ::1], int64)",
+    "int64(float64[::1], float64[::1], float64[::1], int64)",
     cache=True,
     boundscheck=False,
     fastmath={"contract"},
 )
-def update_out(q, ws, com_out, jac_out, level):  # pragma: no cover - compiled
+def update_out(q, ws, out, level):  # pragma: no cover - compiled
     """`update` on a workspace that carries its model (Sesc's per-thread internal one), then
-    the CoM into com_out (3,) and, if level & 2, the Jacobian into jac_out (3, nq): the
-    convenience methods' single call. ws = [nb, identity 3x3 (9), mf (nb x 26), Data buffer]."""
+    the CoM into out[:3] and, if level & 2, the Jacobian (3, nq, row-major) into out[3:]: the
+    convenience methods' single call (few array arguments: each costs numba's dispatch about
+    0.1 us). ws = [nb, identity 3x3 (9), mf (nb x 26), Data buffer]."""
     nb = int(ws[0])
     nq = nb - 1
     o_buf = WS_HEAD + 26 * nb
-    if com_out.shape[0] != 3:
-        return 7
-    if level & 2 and (jac_out.shape[0] != 3 or jac_out.shape[1] != nq):
+    if out.shape[0] != (3 + 3 * nq if level & 2 else 3):
         return 7
     buf = ws[o_buf:]
     code = update(q, ws[1:10].reshape((3, 3)), ws[10:o_buf].reshape((nb, 26)), buf, level)
@@ -268,12 +267,11 @@ def update_out(q, ws, com_out, jac_out, level):  # pragma: no cover - compiled
         return code
     o_com = 18 * nb
     for i in range(3):
-        com_out[i] = buf[o_com + i]
+        out[i] = buf[o_com + i]
     if level & 2:
         o_j = o_com + 6
-        for i in range(3):
-            for c in range(nq):
-                jac_out[i, c] = buf[o_j + i * nq + c]
+        for e in range(3 * nq):
+            out[3 + e] = buf[o_j + e]
     return 0
 
 

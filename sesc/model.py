@@ -25,11 +25,25 @@ from sesc.errors import SescInputError
 from sesc.spatial import homogeneous, inverse
 from sesc.tree import KinematicTree
 
-# An output array of the convenience methods is free for reuse when only its ring slot, the
-# local name and getrefcount's argument refer to it: no caller, and no view of it, is alive.
-# Elsewhere than CPython (no getrefcount) every call allocates.
+# Output arrays of the convenience methods are free for reuse when no caller holds them nor
+# any view of them. A slot is (block, CoM view, Jacobian view) of one fresh block; views of the
+# views have the block as their base, so the block's count sees them. getrefcount counts its
+# own argument and the local name; a view is also held by its slot, the block by its slot and
+# by each of its two (or one) views. Elsewhere than CPython (no getrefcount) every call
+# allocates.
 _refs = getattr(sys, "getrefcount", lambda obj: -1)
-_FREE = 3
+_FREE_1 = 3  # a lone array in a ring list: the list, the local, the argument
+_FREE_VIEW = 3  # slot tuple, local, argument
+_FREE_BLOCK_2 = 5  # slot tuple, two views, local, argument
+_FREE_BLOCK_1 = 4  # slot tuple, one view, local, argument
+
+
+def _pair_slot(nq: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A fresh block [CoM (3) | Jacobian (3 nq)] and its two views."""
+    block = np.empty(3 + 3 * nq)
+    return block, block[:3], block[3:].reshape(3, nq)
+
+
 _L_COM = LEVEL_COM | LEVEL_NO_POS  # the methods need no body positions
 _L_BOTH = LEVEL_COM | LEVEL_JAC | LEVEL_NO_POS
 
@@ -284,11 +298,11 @@ class Sesc:
         ws[1:10] = np.eye(3).ravel()
         ws[WS_HEAD : WS_HEAD + 26 * nb] = self._mf.ravel()
         tls = self._tls
-        # Output rings: [index, arrays...]. A ring's arrays are handed out again only when
-        # nobody else holds them (see _free).
-        tls.both = (ws, [1, np.empty(3), np.empty((3, nq)), np.empty(3), np.empty((3, nq))])
-        tls.com = (ws, [1, np.empty(3), np.empty(3)], np.empty((3, nq)))
-        tls.jac = (ws, [1, np.empty((3, nq)), np.empty((3, nq))], np.empty(3))
+        # Output rings: [turn, slot, slot]. A slot's arrays are handed out again only when
+        # nobody else holds them (see _free), so they never change under a caller.
+        tls.both = (ws, [1, _pair_slot(nq), _pair_slot(nq)])
+        tls.com = (ws, [1, np.empty(3), np.empty(3)])
+        tls.jac = (ws, [1, _pair_slot(nq)[::2], _pair_slot(nq)[::2]])
         tls.data = Data(self, ws[WS_HEAD + 26 * nb :])
         return tls.data
 
@@ -298,12 +312,12 @@ class Sesc:
         Results are yours (see com_and_jacobian); thread-safe."""
         if base_rotation is None:
             try:
-                ws, ring, jac = self._tls.com
-                k = ring[0] = 3 - ring[0]
+                ws, ring = self._tls.com
+                k = ring[0] = 3 - ring[0]  # two arrays, used in turn
                 c = ring[k]
-                if _refs(c) != _FREE:
+                if _refs(c) != _FREE_1:
                     c = ring[k] = np.empty(3)
-                code = _OUT(q, ws, c, jac, _L_COM)
+                code = _OUT(q, ws, c, _L_COM)
             except (TypeError, AttributeError):
                 return self._slow("com", q, None)
             if code:
@@ -317,12 +331,12 @@ class Sesc:
         `com_and_jacobian` gives both from one pass."""
         if base_rotation is None:
             try:
-                ws, ring, c = self._tls.jac
+                ws, ring = self._tls.jac
                 k = ring[0] = 3 - ring[0]
-                jac = ring[k]
-                if _refs(jac) != _FREE:
-                    jac = ring[k] = np.empty((3, self.nq))
-                code = _OUT(q, ws, c, jac, _L_BOTH)
+                block, jac = ring[k]
+                if _refs(block) != _FREE_BLOCK_1 or _refs(jac) != _FREE_VIEW:
+                    block, jac = ring[k] = _pair_slot(self.nq)[::2]
+                code = _OUT(q, ws, block, _L_BOTH)
             except (TypeError, AttributeError):
                 return self._slow("com_jacobian", q, None)
             if code:
@@ -338,7 +352,7 @@ class Sesc:
 
         The arrays are yours: no later call changes them while you (or any view of them) hold
         them. Once you let them go, a later call in the same thread may fill them again
-        instead of allocating new ones (CPython's reference count tells): a loop such as
+        instead of allocating new ones (CPython's reference counts tell): a loop such as
         ``c, J = model.com_and_jacobian(q)`` allocates nothing, and costs within about 1.2x
         of the hot path `sesc.com_jacobian(model, data, q)` (bench/bench_sesc.py).
         Thread-safe: each thread has its own internal Data and arrays (`threading.local`),
@@ -346,13 +360,15 @@ class Sesc:
         if base_rotation is None:
             try:
                 ws, ring = self._tls.both
-                k = ring[0] = 4 - ring[0]  # two pairs, used in turn: 1, 3, 1, ...
-                c = ring[k]
-                jac = ring[k + 1]
-                if _refs(c) != _FREE or _refs(jac) != _FREE:
-                    c = ring[k] = np.empty(3)
-                    jac = ring[k + 1] = np.empty((3, self.nq))
-                code = _OUT(q, ws, c, jac, _L_BOTH)
+                k = ring[0] = 3 - ring[0]  # two slots, used in turn
+                block, c, jac = ring[k]
+                if (
+                    _refs(block) != _FREE_BLOCK_2
+                    or _refs(c) != _FREE_VIEW
+                    or (_refs(jac) != _FREE_VIEW)
+                ):
+                    block, c, jac = ring[k] = _pair_slot(self.nq)
+                code = _OUT(q, ws, block, _L_BOTH)
             except (TypeError, AttributeError):
                 return self._slow("both", q, None)
             if code:
@@ -364,7 +380,11 @@ class Sesc:
         """Conversion, batches, rotations and the one-line errors: the free functions."""
         from sesc import algorithms as alg
 
-        data = self._thread_data()
+        if not hasattr(self._tls, "data"):  # this thread's first call: set up, then fast path
+            self._thread_data()
+            method = {"com": self.com, "com_jacobian": self.com_jacobian}
+            return method.get(what, self.com_and_jacobian)(q, base_rotation)
+        data = self._tls.data
         if np.ndim(q) == 2:
             if what == "both":
                 return alg.com_and_jacobian_batch(self, q, base_rotation)

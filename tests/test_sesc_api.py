@@ -6,6 +6,7 @@ from __future__ import annotations
 import pickle
 import sys
 import threading
+import weakref
 
 import numpy as np
 import pytest
@@ -165,3 +166,21 @@ def test_methods_take_any_array_like_and_raise_one_line_errors():
     with pytest.raises(sesc.SescInputError, match="not a rotation"):
         model.com_and_jacobian(np.zeros(n), base_rotation=2 * np.eye(3))
     np.testing.assert_allclose(model.com(np.zeros(n)), want, atol=1e-15)  # still fine after
+
+
+@pytest.mark.parametrize("method", ["com", "com_jacobian", "com_and_jacobian"])
+def test_results_let_go_are_filled_again_not_reallocated(method):
+    """The no-allocation claim: an array nobody holds any more comes back from a later call."""
+    model = _model(67)
+    rng = np.random.default_rng(67)
+    fn = getattr(model, method)
+    q1, q2 = _q(rng, model), _q(rng, model)
+    first = fn(q1)
+    arr = first[1] if method == "com_and_jacobian" else first
+    gone = weakref.ref(arr)
+    del first, arr
+    later = [fn(q2) for _ in range(3)]  # the caller keeps these
+    later = [x[1] if method == "com_and_jacobian" else x for x in later]
+    assert gone() is not None and any(gone() is x for x in later)
+    want = fn(q2)
+    np.testing.assert_array_equal(later[0], want[1] if method == "com_and_jacobian" else want)
