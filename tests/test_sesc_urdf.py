@@ -300,3 +300,14 @@ def test_hil_sesc_prints_the_warnings(tmp_path, capsys):
     assert main(["sesc", str(massless), "--plot", str(tmp_path / "p.png")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "has no mass, so it has no SESC to draw" in err
+
+
+def test_hil_sesc_error_names_the_file(tmp_path, capsys):
+    from hil.cli import main
+
+    path = tmp_path / "ur3.urdf"  # example-robot-data's ur3.urdf: a <robot> with no <link>
+    path.write_text('<?xml version="1.0"?><robot name="ur3"/>')
+    assert main(["sesc", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert f"URDF '{path}': URDF <robot> has no <link>" in err

@@ -51,7 +51,10 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--plot {args.plot!r}: expected a file name ending in .png")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", sesc.UrdfWarning)  # printed below, with the output
-        tree = sesc.KinematicTree.from_urdf(args.urdf, root=args.root)
+        try:
+            tree = sesc.KinematicTree.from_urdf(args.urdf, root=args.root)
+        except sesc.UrdfError as exc:
+            raise UserError(f"URDF {args.urdf!r}: {exc}") from None
     model = sesc.Sesc(tree)
     q0 = np.zeros(model.nq)
     com = model.com(q0)
