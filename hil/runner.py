@@ -320,10 +320,12 @@ def run(
     out_dir: str | None = None,
     log_path: str | None = None,
     log_rollover_min: float | None = 10.0,
+    live: tuple[str, int] | None = None,
 ) -> dict:
     """Run emulator + controller; return the summary dict of `hil run --json`.
 
-    log_path: write an MCAP log there (hil/recording); None: no log."""
+    log_path: write an MCAP log there (hil/recording); None: no log. live: (host, port) of a
+    live view from the recorder (hil/recording/live.py)."""
     from robot_emu import HOAP3_URDF
     from robot_emu.hoap3 import DEFAULT_POSTURE_RAD
 
@@ -342,7 +344,8 @@ def run(
     n_cycles = int(round(cfg.duration_s / contract.cycle_s))
     # --- recording: checked before anything starts (path writable, disk space) ---
     recorder = rec = None
-    if log_path is not None:
+    if log_path is not None or live is not None:
+        from hil.commands.run import print_live
         from hil.recording import Recorder
 
         recorder = Recorder(
@@ -356,8 +359,10 @@ def run(
             fixed_posture_rad=dict(DEFAULT_POSTURE_RAD),
             rollover_min=log_rollover_min,
             seed=cfg.seed,
+            live=live,
         )
         recorder.start()
+        print_live(recorder.live_url)
         rec = (recorder.queue, recorder.failed)
     # --- end recording ---
     ctrl = ctx.Process(
@@ -441,9 +446,11 @@ def run(
     out["config"] = asdict(cfg)
     if recorder is not None:  # recording
         res = recorder.close({k: v for k, v in out.items() if k != "config"})
-        out["log"] = res["paths"][0]
+        out["log"] = res["paths"][0] if res["paths"] else None
         if len(res["paths"]) > 1:
             out["log_files"] = res["paths"]
+        if "live" in res:
+            out["live"] = res["live"]
     # A bus that failed (e.g. SocketCAN interface down) stopped the nodes: say so in one line,
     # after the log is closed, so what was recorded up to then stays readable.
     bus_error = emu_sum.get("bus_error") or (ctrl_sum or {}).get("bus_error")

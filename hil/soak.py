@@ -90,8 +90,10 @@ def run_soak(
     out_dir: str | None = None,
     log_path: str | None = None,
     log_rollover_min: float | None = 10.0,
+    live: tuple[str, int] | None = None,
 ) -> dict:
-    """Run the soak; return the report (criteria, counters, episodes, metrics)."""
+    """Run the soak; return the report (criteria, counters, episodes, metrics). live: (host,
+    port) of a live view from the recorder (hil/recording/live.py)."""
     from hil import runner
     from hil.faultplan import NONE_PLAN
     from robot_emu import HOAP3_URDF
@@ -142,7 +144,8 @@ def run_soak(
     emu_cfg, ctrl_cfg = runner.node_configs(cfg)
     n_cycles = int(round(cfg.duration_s / contract.cycle_s))
     recorder = rec = None
-    if log_path is not None:
+    if log_path is not None or live is not None:
+        from hil.commands.run import print_live
         from hil.recording import Recorder
 
         recorder = Recorder(
@@ -156,8 +159,10 @@ def run_soak(
             fixed_posture_rad=dict(DEFAULT_POSTURE_RAD),
             rollover_min=log_rollover_min,
             seed=cfg.seed,
+            live=live,
         )
         recorder.start()
+        print_live(recorder.live_url)
         rec = (recorder.queue, recorder.failed)
 
     def start_controller(base: list[int]) -> mp.Process:
@@ -396,8 +401,10 @@ def run_soak(
     if recorder is not None:
         try:
             res = recorder.close({k: v for k, v in report.items() if k != "events"})
-            report["log"] = res["paths"]
-            log_ok, log_msg = _check_logs(res["paths"])
+            report["log"] = res["paths"] or None
+            report["live"] = res.get("live")
+            if res["paths"]:
+                log_ok, log_msg = _check_logs(res["paths"])
         except UserError as exc:
             log_ok, log_msg = False, str(exc)
     c = plan.criteria

@@ -14,6 +14,7 @@ EXAMPLES = """examples:
   hil emulate --realtime --duration 60 --ramp sine:amp=10,period=12
   hil emulate --bus socketcan:vcan0 --json
   hil emulate --trace truth.npz            # keep the ground truth (never on the robot's bus)
+  hil emulate --live 8765                  # serve its channels to Foxglove/Lichtblick live
 
 Start your controller (or `hil control`) on the same bus. In lockstep the robot waits up to
 --connect-timeout for the first command, then up to 100 ms per cycle.
@@ -81,13 +82,14 @@ def register(sub) -> None:
 def run(args) -> int:
     # --- recording (hil/recording): recorder process, tap on the robot's bus ---
     import canlink
-    from hil.commands.run import log_path_from_args
+    from hil.commands.run import live_from_args, log_path_from_args, print_live
     from hil.commands.soak import secoc_key_from_args
     from robot_emu.node import EmulatorConfig, EmulatorNode
 
     log = log_path_from_args(args, "emulate")
+    live = live_from_args(args)
     recorder = tel = bus = None
-    if log is not None:
+    if log is not None or live is not None:
         import multiprocessing as mp
 
         from hil.recording import Recorder, TapBus, Telemetry
@@ -107,8 +109,10 @@ def run(args) -> int:
             fixed_posture_rad=dict(DEFAULT_POSTURE_RAD),
             rollover_min=args.log_rollover or None,
             seed=args.seed,
+            live=live,
         )
         recorder.start()
+        print_live(recorder.live_url)
         tel = Telemetry(recorder.queue, recorder.failed, source="emulator",
                         blocking=not args.realtime)  # fmt: skip
         own = [s.frame_id for s in contract.specs.values() if s.sender == "ROBOT"]
@@ -158,7 +162,10 @@ def run(args) -> int:
             tel.close()
             bus.shutdown()
     if recorder is not None:
-        summary["log"] = recorder.close(dict(summary))["paths"][0]
+        res = recorder.close(dict(summary))
+        summary["log"] = res["paths"][0] if res["paths"] else None
+        if "live" in res:
+            summary["live"] = res["live"]
     if args.json:
         print(json.dumps(summary))
     else:

@@ -21,6 +21,7 @@ EXAMPLES = """examples:
   hil run --wire-timing --wire-data-bitrate 2e6   # an overloaded FD bus: late commands
   hil run --strict-lockstep --duration 60   # zero-delay lockstep (no actuation delay)
   hil run --profile classic                 # classic CAN, 6 roll joints, roll-only ramp +-15 deg
+  hil run --live 8765 --realtime --duration 120   # watch it live in Foxglove/Lichtblick
 
 exit status: 0 if the robot stayed up, 1 if it fell, 2 on bad input.
 """
@@ -105,6 +106,29 @@ def add_log_args(p) -> None:
         metavar="MIN",
         help="start a new log file every MIN minutes of simulated time (default 10; 0: never)",
     )
+    g.add_argument(
+        "--live",
+        metavar="[HOST:]PORT",
+        help="serve the log's channels live over the Foxglove WebSocket protocol (Foxglove, "
+        "Lichtblick: open connection > Foxglove WebSocket, ws://127.0.0.1:PORT; the host "
+        "defaults to 127.0.0.1, port 0 = any free one); works with --no-log too",
+    )
+
+
+def live_from_args(args) -> tuple[str, int] | None:
+    """(host, port) of --live, checked; None if not given."""
+    spec = getattr(args, "live", None)
+    if spec is None:
+        return None
+    from hil.recording.live import parse_live
+
+    return parse_live(spec)
+
+
+def print_live(url: str | None) -> None:
+    if url:
+        print(f"live view: {url} (Foxglove/Lichtblick: open connection > Foxglove WebSocket; "
+              "layout docs/foxglove-layout.json)", file=sys.stderr, flush=True)  # fmt: skip
 
 
 def add_wire_args(p) -> None:
@@ -266,6 +290,10 @@ def print_table(out: dict, file=sys.stdout) -> None:
         ("foot slip max [mm]", out["foot_slip_max_mm"]),
         ("log", out["log"]),
     ]
+    if out.get("live"):
+        lv = out["live"]
+        live = f"{lv['url']}: {lv['viewers']} viewers, {lv['messages_served']} messages, "
+        rows.append(("live view", live + f"{lv['outbox_overflows']} outbox overflows"))
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
         if isinstance(v, float):
@@ -290,7 +318,11 @@ def run(args) -> int:
     warn_pitch("run", cfg)
     log = log_path_from_args(args, "run")
     out = runner.run(
-        cfg, show_progress=not args.json, log_path=log, log_rollover_min=args.log_rollover or None
+        cfg,
+        show_progress=not args.json,
+        log_path=log,
+        log_rollover_min=args.log_rollover or None,
+        live=live_from_args(args),
     )
     if args.json:
         out = {k: v for k, v in out.items() if k != "config"}

@@ -18,6 +18,7 @@ EXAMPLES = """examples:
   hil soak --duration 60 --wire-timing        # frames take their wire time (ID arbitration)
   hil soak --duration 1h --strict-lockstep    # zero-delay lockstep (the nodes take turns)
   hil soak --profile classic --duration 20    # classic CAN, its roll-only ramp
+  hil soak --duration 10m --live 8765         # watch it in Foxglove/Lichtblick as it goes
 
 criteria (one JUnit testcase each): never_fell, com_error, slope_error, frames_reconciled,
 fault_responses, no_crash_no_hang, log_intact. Bounds are in the plan's [criteria] table.
@@ -143,10 +144,14 @@ def print_table(rep: dict, file=sys.stdout) -> None:
         file=file,
     )
     print(f"  log: {rep['log']}", file=file)
+    if rep.get("live"):
+        lv = rep["live"]
+        print(f"  live view: {lv['url']}: {lv['viewers']} viewers, {lv['messages_served']} "
+              f"messages, {lv['outbox_overflows']} outbox overflows", file=file)  # fmt: skip
 
 
 def run(args) -> int:
-    from hil.commands.run import log_path_from_args, warn_pitch, wire_from_args
+    from hil.commands.run import live_from_args, log_path_from_args, warn_pitch, wire_from_args
     from hil.faultplan import load_plan
     from hil.runner import RunConfig
     from hil.soak import SoakConfig, junit_xml, run_soak
@@ -176,7 +181,11 @@ def run(args) -> int:
     )
     log = log_path_from_args(args, "soak")
     rep = run_soak(
-        cfg, show_progress=not args.json, log_path=log, log_rollover_min=args.log_rollover or None
+        cfg,
+        show_progress=not args.json,
+        log_path=log,
+        log_rollover_min=args.log_rollover or None,
+        live=live_from_args(args),
     )
     if args.junit:
         with open(args.junit, "w") as f:

@@ -89,21 +89,39 @@ def attachments(profile: str, urdf_path: str | None, config: dict) -> list:
     return out
 
 
-def _main(q, failed, status, path: str, opts: dict) -> None:
+def _main(q, failed, status, path: str | None, opts: dict) -> None:
     import canlink
-    from hil.recording.encode import LOG_ERROR, Encoder
+    from hil.errors import UserError
+    from hil.recording.encode import LOG_ERROR, LOG_WARNING, Encoder
     from hil.recording.scene import SceneBuilder
 
     contract = canlink.load_contract(profile=opts["profile"])
-    writer = None
+    writer = live = None
     try:
-        writer = LogWriter(
-            path,
-            attachments=opts["attachments"],
-            metadata=opts["metadata"],
-            rollover_s=opts["rollover_s"],
-            flush_s=opts.get("flush_s", 1.0),
-        )
+        if opts.get("live") is not None:  # live view (hil/recording/live.py), before the log
+            from hil.recording import schemas as S
+            from hil.recording.live import LiveServer
+
+            try:
+                live = LiveServer(
+                    *opts["live"], {t: (n, S.SCHEMAS[n]) for t, n in S.TOPICS.items()}
+                )
+            except UserError as exc:
+                status.put(("error", str(exc)))
+                return
+            status.put(("live", live.url))
+        if path is not None:
+            writer = LogWriter(
+                path,
+                attachments=opts["attachments"],
+                metadata=opts["metadata"],
+                rollover_s=opts["rollover_s"],
+                flush_s=opts.get("flush_s", 1.0),
+            )
+        if live is not None:
+            from hil.recording.live import LiveTee
+
+            writer = LiveTee(writer, live)
         scene = None
         if opts.get("urdf_path") and opts.get("scene_every"):
             scene = SceneBuilder(
@@ -127,6 +145,13 @@ def _main(q, failed, status, path: str, opts: dict) -> None:
             if kind == "B":
                 for rec in item[2]:
                     enc.handle(rec)
+                if live is not None and writer.overflowed():
+                    enc.event(
+                        enc.t(enc.dec.cycle),
+                        LOG_WARNING,
+                        "recorder",
+                        "live view: a viewer fell behind; the SDK dropped its oldest messages",
+                    )
             elif kind == "D":
                 dropped[item[1]] = item[2]
                 if item[2]:
@@ -141,17 +166,17 @@ def _main(q, failed, status, path: str, opts: dict) -> None:
                 if item[1]:
                     writer.add_metadata("summary", {k: json.dumps(v) for k, v in item[1].items()})
                 paths = writer.close()
-                status.put(
-                    (
-                        "ok",
-                        {
-                            "paths": [str(p) for p in paths],
-                            "bytes": writer.bytes_closed,
-                            "messages": writer.messages,
-                            "dropped_batches": dropped,
-                        },
-                    )
-                )
+                res = {
+                    "paths": [str(p) for p in paths],
+                    "bytes": writer.bytes_closed,
+                    "messages": writer.messages,
+                    "dropped_batches": dropped,
+                }
+                if live is not None:
+                    res["live"] = live.report()
+                status.put(("ok", res))
+                if live is not None:
+                    live.close()
                 return
     except LogWriteError as exc:
         failed.set()
@@ -182,7 +207,7 @@ class Recorder:
     def __init__(
         self,
         ctx,
-        path: str | os.PathLike,
+        path: str | os.PathLike | None,
         *,
         kind: str,
         profile: str,
@@ -193,10 +218,15 @@ class Recorder:
         rollover_min: float | None = 10.0,
         scene_hz: float = 10.0,
         seed=None,
+        live: tuple[str, int] | None = None,
     ) -> None:
+        """path: the MCAP log (None: no log, e.g. a live view alone); live: (host, port) of
+        the live view (hil/recording/live.py), None: none."""
         import canlink
 
-        self.path = preflight(path, int(expected_s * BYTES_PER_SIM_S))
+        self.path = None if path is None else preflight(path, int(expected_s * BYTES_PER_SIM_S))
+        self.live = live
+        self.live_url: str | None = None
         contract = canlink.load_contract(profile=profile)
         cfg = {k: v for k, v in config.items()}
         self.ctx = ctx
@@ -217,18 +247,31 @@ class Recorder:
             "fixed_posture_rad": dict(fixed_posture_rad or {}),
             "scene_every": every,
             "base_ns": time.time_ns(),
+            "live": live,
         }
         self.proc = None
         self.result: dict | None = None
         self.error: str | None = None
 
-    def start(self) -> None:
+    def start(self, timeout_s: float = 60.0) -> None:
+        """Start the recorder process; with a live view, wait until it serves (its URL in
+        `live_url`) and raise a one-line UserError if it cannot."""
+        path = None if self.path is None else str(self.path)
         self.proc = self.ctx.Process(
-            target=_main,
-            args=(self.queue, self.failed, self.status, str(self.path), self.opts),
-            daemon=True,
+            target=_main, args=(self.queue, self.failed, self.status, path, self.opts), daemon=True
         )
         self.proc.start()
+        if self.live is not None:
+            from hil.errors import UserError
+
+            try:
+                kind, payload = self.status.get(timeout=timeout_s)
+            except _queue.Empty:
+                kind, payload = "error", f"--live: no server after {timeout_s:.0f} s"
+            if kind != "live":
+                self.proc.join(10)
+                raise UserError(payload)
+            self.live_url = payload
 
     def close(self, summary: dict | None = None, timeout_s: float = 600.0) -> dict:
         """Finish the log; return {"paths", "bytes", "messages", ...}; raise LogWriteError."""
