@@ -5,9 +5,11 @@ uncompressed bytes per message; the indexed reader of Foxglove and Lichtblick, @
 McapIndexedReader, refuses a chunk without them), chunk, attachment and metadata indexes.
 Inside a chunk the messages are grouped by channel (each channel's in log-time order; the
 message indexes give readers the log-time order across channels), so the channels compress
-apart: 5 % smaller than interleaved. A chunk is closed when it reaches `chunk_bytes` or when
-`flush_s` of wall time passed since the last one, so a SIGKILL loses at most the open chunk:
-<= flush_s of wall time (1 s by default). Files roll over every `rollover_s` of log time:
+apart: 5 % smaller than interleaved. A chunk is closed when it reaches `chunk_bytes`, or when
+`flush_s` of wall time passed since the last one and it holds `min_chunk_log_s` of log time
+(a slow lockstep run does not write small chunks, which compress worse), or after
+`max_flush_s` of wall time in any case: a SIGKILL loses at most the open chunk, <= 1 s of wall
+time or 0.5 s of log time, <= 5 s of wall time (the defaults). Files roll over every `rollover_s` of log time:
 ``run.mcap``, ``run.001.mcap``, ``run.002.mcap``... each self-contained (schemas, attachments,
 metadata repeated).
 """
@@ -136,6 +138,8 @@ class LogWriter:
         metadata: dict[str, dict[str, str]] | None = None,
         chunk_bytes: int = 4 * 1024 * 1024,
         flush_s: float = 1.0,
+        min_chunk_log_s: float = 0.5,
+        max_flush_s: float = 5.0,
         rollover_s: float | None = 600.0,
         opener=open,
     ) -> None:
@@ -144,6 +148,9 @@ class LogWriter:
         self.metadata = dict(metadata or {})
         self.chunk_bytes = chunk_bytes
         self.flush_s = flush_s
+        self.min_chunk_log_ns = int(min_chunk_log_s * 1e9)
+        self.max_flush_s = max_flush_s
+        self._chunk_t0: int | None = None  # log time of the open chunk's first message
         self.rollover_ns = None if not rollover_s else int(rollover_s * 1e9)
         self._opener = opener
         self._extra_schemas: dict[str, tuple[str, dict]] = {}
@@ -230,11 +237,17 @@ class LogWriter:
             group.append((log_time_ns, data, pub))
             self._pending_bytes += len(data) + 31
             self.messages += 1
-            if (
-                self._pending_bytes >= self.chunk_bytes
-                or time.monotonic() - self._last_flush >= self.flush_s
-            ):
+            if self._chunk_t0 is None:
+                self._chunk_t0 = log_time_ns
+            if self._pending_bytes >= self.chunk_bytes:
                 self.flush()
+            else:
+                wall = time.monotonic() - self._last_flush
+                if wall >= self.flush_s and (
+                    log_time_ns - self._chunk_t0 >= self.min_chunk_log_ns
+                    or wall >= self.max_flush_s
+                ):
+                    self.flush()
         except OSError as exc:
             self._abandon()
             raise _fail(self.paths[-1], exc) from None
@@ -246,7 +259,7 @@ class LogWriter:
             for cid, group in self._pending.items():  # channel by channel
                 for t_log, data, pub in group:
                     add(cid, t_log, data, pub)
-            self._pending, self._pending_bytes = {}, 0
+            self._pending, self._pending_bytes, self._chunk_t0 = {}, 0, None
             self._w.flush()
         except OSError as exc:
             self._abandon()
