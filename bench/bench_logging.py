@@ -183,7 +183,7 @@ def synthetic_records(sim_s: float, seed: int = 0, batch: int = 1000):
         yield out
 
 
-def synthetic_log(path: str, sim_s: float, seed: int = 0) -> dict:
+def synthetic_log(path: str, sim_s: float, seed: int = 0, message_index: bool = True) -> dict:
     """Write a log of synthetic_records through the recorder's own Encoder and LogWriter;
     encode_s is the recorder's time alone (the records are built outside the clock)."""
     from hil.recording.scene import SceneBuilder
@@ -192,7 +192,8 @@ def synthetic_log(path: str, sim_s: float, seed: int = 0) -> dict:
 
     c = canlink.load_contract(profile="fd")
     w = LogWriter(path, attachments=attachments("fd", HOAP3_URDF, {"synthetic": True}),
-                  metadata=run_metadata("synthetic", {"profile": "fd"}))  # fmt: skip
+                  metadata=run_metadata("synthetic", {"profile": "fd"}),
+                  message_index=message_index)  # fmt: skip
     scene = SceneBuilder(HOAP3_URDF, list(c.bus_joints), dict(DEFAULT_POSTURE_RAD))
     enc = Encoder(w, c, base_ns=time.time_ns(), scene=scene, scene_every=100)
     spent = 0.0
@@ -226,6 +227,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--synthetic-s", type=float, default=120.0)
     ap.add_argument("--no-loop", action="store_true", help="skip part 1 (the loop cost)")
     ap.add_argument("--keep", metavar="PATH", help="write the synthetic log here (.mcap)")
+    ap.add_argument("--index-cost", action="store_true",
+                    help="also write the synthetic log without Message Index records and time "
+                    "both analyses side by side (what the indexes cost)")  # fmt: skip
     ap.add_argument("--analyse", metavar="LOG", nargs="+",
                     help="only time the analysis of these existing log files")  # fmt: skip
     args = ap.parse_args(argv)
@@ -256,6 +260,17 @@ def main(argv: list[str] | None = None) -> None:
     print(f"analysis           : {wall:.2f} s wall, {cpu:.2f} s CPU for {args.synthetic_s:.0f} s "
           f"-> {wall / args.synthetic_s * 3600:.1f} s wall per 1 h log (target <= 60 s); "
           f"sim_time_s {summ['sim_time_s']}")  # fmt: skip
+    if args.index_cost:
+        bare = path[: -len(".mcap")] + ".noindex.mcap"
+        nob = synthetic_log(bare, args.synthetic_s, message_index=False)
+        walls = {"indexed": [], "bare": []}
+        for _ in range(3):  # alternated, best of 3 each: the machine is shared
+            walls["indexed"].append(analysis_time([path])[0])
+            walls["bare"].append(analysis_time([bare])[0])
+        wi, wb = min(walls["indexed"]), min(walls["bare"])
+        print(f"message indexes    : +{(syn['bytes'] / nob['bytes'] - 1) * 100:.1f} % bytes "
+              f"({(syn['bytes'] - nob['bytes']) / syn['cycles']:.1f} B/cycle); analysis "
+              f"{wi:.2f} s vs {wb:.2f} s without: ratio {wi / wb:.3f}")  # fmt: skip
 
 
 if __name__ == "__main__":

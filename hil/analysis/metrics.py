@@ -409,7 +409,8 @@ class _Pass:
         if not len(self.pt) or not len(self.pc):
             return
         tc, cc = self.pt[:, 0].astype(np.int64), self.pc[:, 0].astype(np.int64)
-        _, it, ic = np.intersect1d(tc, cc, assume_unique=True, return_indices=True)
+        # not assume_unique: cycles repeat when the files of two runs are given together
+        _, it, ic = np.intersect1d(tc, cc, return_indices=True)
         if it.size:
             ts, r, p = self.pt[it, 1], self.pt[it, 2], self.pt[it, 3]
             re_, pe = self.pc[ic, 1], self.pc[ic, 2]

@@ -9,9 +9,9 @@ apart: 5 % smaller than interleaved. A chunk is closed when it reaches `chunk_by
 `flush_s` of wall time passed since the last one and it holds `min_chunk_log_s` of log time
 (a slow lockstep run does not write small chunks, which compress worse), or after
 `max_flush_s` of wall time in any case: a SIGKILL loses at most the open chunk, <= 1 s of wall
-time or 0.5 s of log time, <= 5 s of wall time (the defaults). Files roll over every `rollover_s` of log time:
-``run.mcap``, ``run.001.mcap``, ``run.002.mcap``... each self-contained (schemas, attachments,
-metadata repeated).
+time or 0.5 s of log time, <= 5 s of wall time (the defaults). Files roll over every
+`rollover_s` of log time: ``run.mcap``, ``run.001.mcap``, ``run.002.mcap``... each
+self-contained (schemas, attachments, metadata repeated).
 """
 
 from __future__ import annotations
@@ -140,6 +140,7 @@ class LogWriter:
         flush_s: float = 1.0,
         min_chunk_log_s: float = 0.5,
         max_flush_s: float = 5.0,
+        message_index: bool = True,
         rollover_s: float | None = 600.0,
         opener=open,
     ) -> None:
@@ -150,6 +151,9 @@ class LogWriter:
         self.flush_s = flush_s
         self.min_chunk_log_ns = int(min_chunk_log_s * 1e9)
         self.max_flush_s = max_flush_s
+        #: False only to measure what the indexes cost (bench/bench_logging.py): the apps'
+        #: indexed reader refuses such a file
+        self.index_types = IndexType.ALL if message_index else IndexType.ALL & ~IndexType.MESSAGE
         self._chunk_t0: int | None = None  # log time of the open chunk's first message
         self.rollover_ns = None if not rollover_s else int(rollover_s * 1e9)
         self._opener = opener
@@ -173,7 +177,7 @@ class LogWriter:
                 self._f,
                 chunk_size=1 << 62,  # chunks are closed here (flush), one group at a time
                 compression=CompressionType.ZSTD,
-                index_types=IndexType.ALL,
+                index_types=self.index_types,
             )
             self._w.start(profile=PROFILE, library="hoap3-hil recorder")
             now = time.time_ns()
