@@ -139,15 +139,64 @@ _TIMESPEC = struct.Struct("@ll")
 _SO_ATTACH_FILTER = getattr(socket, "SO_ATTACH_FILTER", 26)
 
 
-def _drop_source_port(sock: socket.socket, port: int) -> bool:
-    """Attach a classic BPF filter to UDP socket `sock` that drops datagrams from source port
-    `port` (a UDP socket filter sees the UDP header at offset 0). False if not possible."""
-    prog = (
-        (0x28, 0, 0, 0),  # ldh [0]            source port
-        (0x15, 0, 1, port),  # jeq #port, 0, 1
-        (0x06, 0, 0, 0),  # ret #0             drop
-        (0x06, 0, 0, 0xFFFFFFFF),  # ret #-1   keep whole
-    )
+# Classic BPF over a UDP datagram as a socket filter sees it: the UDP header at offset 0, then
+# python-can's msgpack map of the Message (pack_message): 0x8b (map of 11) at 8, the
+# "timestamp" float64 marker 0xcb at 19, the arbitration_id value at 43 (positive fixint, or
+# 0xcc / 0xcd / 0xce followed by 1 / 2 / 4 big-endian bytes).
+_LD_H_ABS, _LD_B_ABS, _LD_W_ABS = 0x28, 0x30, 0x20
+_JEQ, _JGT, _JA, _RET, _AND, _ST, _LD_MEM = 0x15, 0x25, 0x05, 0x06, 0x54, 0x02, 0x60
+_KEEP, _DROP = 0xFFFFFFFF, 0
+
+
+def _filter_program(own_port: int | None, ids: list[tuple[int, int]] | None) -> list[tuple]:
+    """A socket filter: drop datagrams from UDP source port `own_port` (this bus's own frames
+    looped back), and, with `ids` ((can_id, mask) pairs), keep only python-can frames whose
+    arbitration ID matches one (id & mask == can_id & mask). A datagram that is not laid out as
+    python-can's pack_message lays it out is kept (the software filter decides)."""
+    prog: list[list] = []
+    if own_port is not None:
+        prog += [[_LD_H_ABS, 0, 0, 0], [_JEQ, 0, 1, own_port], [_RET, 0, 0, _DROP]]
+    if not ids:
+        return [tuple(i) for i in prog + [[_RET, 0, 0, _KEEP]]]
+    # labels resolved below: "keep", "match"
+    body: list[list] = [
+        [_LD_B_ABS, 0, 0, 8],
+        [_JEQ, 0, "keep", 0x8B],
+        [_LD_B_ABS, 0, 0, 19],
+        [_JEQ, 0, "keep", 0xCB],
+        [_LD_B_ABS, 0, 0, 43],
+        [_JGT, 0, "match", 0x7F],  # positive fixint: A is the id
+        [_JEQ, 0, 2, 0xCC],
+        [_LD_B_ABS, 0, 0, 44],
+        [_JA, 0, 0, "match"],
+        [_JEQ, 0, 2, 0xCD],
+        [_LD_H_ABS, 0, 0, 44],
+        [_JA, 0, 0, "match"],
+        [_JEQ, 0, "keep", 0xCE],
+        [_LD_W_ABS, 0, 0, 44],
+        "match",
+        [_ST, 0, 0, 0],
+    ]
+    for can_id, mask in ids:
+        body += [[_LD_MEM, 0, 0, 0], [_AND, 0, 0, mask], [_JEQ, "keep", 0, can_id & mask]]
+    body += [[_RET, 0, 0, _DROP], "keep", [_RET, 0, 0, _KEEP]]
+    labels, out = {}, []
+    for item in body:
+        if isinstance(item, str):
+            labels[item] = len(out)
+        else:
+            out.append(item)
+    for i, ins in enumerate(out):
+        for j in (1, 2):  # jt, jf relative to the next instruction
+            if isinstance(ins[j], str):
+                ins[j] = labels[ins[j]] - i - 1
+        if isinstance(ins[3], str):  # ja: k is the offset
+            ins[3] = labels[ins[3]] - i - 1
+    return [tuple(i) for i in prog + out]
+
+
+def _attach_filter(sock: socket.socket, prog: list[tuple]) -> bool:
+    """Attach classic BPF `prog` ((code, jt, jf, k) tuples) to `sock`; False if not possible."""
     code = ctypes.create_string_buffer(b"".join(struct.pack("HBBI", *i) for i in prog))
     try:  # struct sock_fprog {unsigned short len; struct sock_filter *filter;}; copied in
         fprog = struct.pack("HP", len(prog), ctypes.addressof(code))
@@ -155,6 +204,100 @@ def _drop_source_port(sock: socket.socket, port: int) -> bool:
     except OSError:
         return False
     return True
+
+
+def _drop_source_port(sock: socket.socket, port: int) -> bool:
+    """Attach a classic BPF filter to UDP socket `sock` that drops datagrams from source port
+    `port` (a UDP socket filter sees the UDP header at offset 0). False if not possible."""
+    return _attach_filter(sock, _filter_program(port, None))
+
+
+def _multicast_ifindex(group: str) -> int | None:
+    """Index of the interface the kernel's routes send `group` out of (IPv6 multicast), from
+    /proc/net/ipv6_route: connect() to an interface-local group needs it. None if unknown."""
+    try:
+        with open("/proc/net/ipv6_route") as f:
+            rows = [line.split() for line in f]
+    except OSError:
+        return None
+    want = ipaddress.ip_address(group)
+    best = None
+    for r in rows:
+        if len(r) < 10:
+            continue
+        net = ipaddress.ip_network((int(r[0], 16), int(r[1], 16)))
+        if want in net and (best is None or net.prefixlen > best[0]):
+            best = (net.prefixlen, r[9])
+    if best is None:
+        return None
+    try:
+        return socket.if_nametoindex(best[1])
+    except OSError:
+        return None
+
+
+class _Packer:
+    """python-can's pack_message, byte for byte, from a template per frame kind: the msgpack map
+    differs only in the timestamp (a float64 at a fixed place) and the data bytes."""
+
+    _MAX = 4096
+
+    def __init__(self) -> None:
+        self._tpl: dict[tuple, tuple[bytes, bytes] | None] = {}
+        self._dbl = struct.Struct(">d")
+
+    def _template(self, msg: can.Message) -> tuple[bytes, bytes] | None:
+        n = len(msg.data)
+        marker = b"\xab" * n
+        probe = can.Message(
+            timestamp=0.0,
+            arbitration_id=msg.arbitration_id,
+            is_extended_id=msg.is_extended_id,
+            is_remote_frame=msg.is_remote_frame,
+            is_error_frame=msg.is_error_frame,
+            channel=msg.channel,
+            dlc=msg.dlc,
+            data=marker,
+            is_fd=msg.is_fd,
+            bitrate_switch=msg.bitrate_switch,
+            error_state_indicator=msg.error_state_indicator,
+            check=False,
+        )
+        full = pack_message(probe)
+        bin_head = (b"\xc4" + bytes([n])) if n < 256 else None
+        if not n or bin_head is None or not full.startswith(_TS_HEAD + bytes(8)):
+            return None
+        i = full.find(bin_head + marker)
+        if i < 0 or full.find(bin_head + marker, i + 1) >= 0:
+            return None
+        i += 2
+        return full[len(_TS_HEAD) + 8 : i], full[i + n :]
+
+    def pack(self, msg: can.Message) -> bytes:
+        data = msg.data
+        key = (
+            msg.arbitration_id,
+            msg.is_extended_id,
+            msg.is_remote_frame,
+            msg.is_error_frame,
+            msg.channel,
+            msg.dlc,
+            len(data),
+            msg.is_fd,
+            msg.bitrate_switch,
+            msg.error_state_indicator,
+        )
+        tpl = self._tpl.get(key, False)
+        if tpl is False:
+            tpl = self._template(msg) if len(self._tpl) < self._MAX else None
+            self._tpl[key] = tpl
+        if tpl is None or type(msg.timestamp) is not float:
+            return pack_message(msg)
+        mid, tail = tpl
+        return b"".join((_TS_HEAD, self._dbl.pack(msg.timestamp), mid, bytes(data), tail))
+
+
+_TS_HEAD = b"\x8b\xa9timestamp\xcb"
 
 
 class LocalUdpMulticastBus(UdpMulticastBus):
@@ -206,20 +349,50 @@ class LocalUdpMulticastBus(UdpMulticastBus):
             mc.shutdown()
             raise can.CanInitializationError("could not create the sending socket") from exc
         self._tx = tx
+        # connect() where the kernel's route for the group is known: no route lookup per frame
+        ifindex = _multicast_ifindex(self._dest[0]) if family == socket.AF_INET6 else None
+        self._connected = False
+        if ifindex is not None:
+            try:
+                tx.connect((self._dest[0], self._dest[1], 0, ifindex))
+                self._connected = True
+            except OSError:
+                pass
+        self._packer = _Packer()
+        self._send_fn = tx.send if self._connected else (lambda b: tx.sendto(b, self._dest))
         self.kernel_filter = not self._keep_own and _drop_source_port(self._rx, self.own_port)
         """True if the kernel drops the own frames (else recv does, one system call each)."""
+        self.kernel_id_filter = False
+        """True if the kernel also drops frames that match none of the bus's filters."""
+        if self._filters:
+            self._apply_filters(self._filters)
         self._ancsize = mc.received_ancillary_buffer_size
         self._bufsize = mc.max_buffer
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if msg.is_fd and self._can_protocol is not can.CanProtocol.CAN_FD:
             raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
-        data = pack_message(msg)
+        data = self._packer.pack(msg)
         try:
-            if self._tx.sendto(data, self._dest) < len(data):
+            if self._send_fn(data) < len(data):
                 raise can.CanTimeoutError()
         except OSError as exc:
-            raise can.CanOperationError("failed to send via socket") from exc
+            raise can.CanOperationError(f"failed to send via socket ({exc})") from exc
+
+    def _apply_filters(self, filters) -> None:
+        """python-can's filters, also in the kernel (an acceptance filter, as a CAN controller
+        has): datagrams of frames no filter matches are dropped before they wake this node.
+        BusABC still checks each received frame against the filters (the kernel program is a
+        superset where a filter's "extended" flag matters)."""
+        if "own_port" not in self.__dict__:  # BusABC.__init__: applied at the end of ours
+            raise NotImplementedError
+        ids = None
+        if filters:
+            ids = [(int(f["can_id"]), int(f["can_mask"])) for f in filters]
+        own = None if self._keep_own else self.own_port
+        self.kernel_id_filter = bool(ids) and _attach_filter(self._rx, _filter_program(own, ids))
+        if not self.kernel_id_filter:
+            self.kernel_filter = own is not None and _drop_source_port(self._rx, own)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         sock, own, keep_own = self._rx, self.own_port, self._keep_own

@@ -150,37 +150,96 @@ _SAT = frozenset(
 
 
 class RobotTx(_Tx):
-    """ROBOT transmitter: SYNC, sensor frames, status."""
+    """ROBOT transmitter: SYNC, sensor frames, status.
+
+    SYNC and the sensor frames go through one compiled encoder each (canlink.framepack); the
+    per-message Python encoders of `_Tx` are their reference (`reference_encoder`)."""
 
     def __init__(self, contract: Contract) -> None:
+        from canlink.framepack import FramePack
+
         super().__init__(contract, ROBOT)
         self.last_sync_cycle: int | None = None
         self._sync_spec = contract.groups["sync"][0]
+        self._sync_pack = FramePack(contract, [self._sync_spec.name])
+        self._sensor_pack = FramePack(contract, [s.name for s in contract.groups["sensors"]])
+        self._no_values = np.zeros(self._sync_pack.n_values, dtype=np.int64)
+        self.sensor_offsets: dict[str, int] = dict(self._sensor_pack.offsets)
+        """Where each sensor field starts in the raw-count vector of `sensor_frames`."""
+        self.n_sensor_values: int = self._sensor_pack.n_values
+
+    def _messages(self, rows: list[tuple[int, bytearray]]) -> list[can.Message]:
+        fd, message = self._fd, can.Message
+        return [
+            message(
+                arbitration_id=fid,
+                data=data,
+                is_extended_id=False,
+                is_fd=fd,
+                bitrate_switch=fd,
+                check=False,
+            )
+            for fid, data in rows
+        ]
+
+    def warm_up(self) -> None:
+        """Compile the encoders now (before a 1 kHz loop starts)."""
+        self._sync_pack.warm_up()
+        self._sensor_pack.warm_up()
+
+    @property
+    def saturated(self) -> int:
+        """Array values and counters clipped to their signal range so far (all encoders)."""
+        pack = self.__dict__.get("_sensor_pack")
+        return self._py_saturated + (pack.saturated if pack is not None else 0)
+
+    @saturated.setter
+    def saturated(self, value: int) -> None:  # the Python encoders count with +=
+        pack = self.__dict__.get("_sensor_pack")
+        self._py_saturated = value - (pack.saturated if pack is not None else 0)
 
     def sync(self, cycle: int) -> list[can.Message]:
         """SYNC frame opening bus cycle `cycle` (0..2**32-1)."""
         c = _check_cycle(cycle)
         self.last_sync_cycle = c
-        return [self._frame(self._sync_spec, c, {}, None)]
+        return self._messages(self._sync_pack.encode(c, self._no_values))
+
+    def sensor_frames(self, cycle: int, values: np.ndarray) -> list[can.Message]:
+        """Sensor frames scheduled in `cycle`, from one int64 vector of raw counts (fields in
+        ARRAY_FIELDS order, each starting at `sensor_offsets[field]`; the fields not scheduled
+        in `cycle` are not read). Values outside a signal's range are clipped (`saturated`)."""
+        c = _check_cycle(cycle)
+        v = np.asarray(values)
+        if v.dtype != np.int64 or v.shape != (self.n_sensor_values,):
+            raise ValueError(
+                f"values: expected int64 counts of shape ({self.n_sensor_values},), got "
+                f"{v.dtype} {v.shape}"
+            )
+        return self._messages(self._sensor_pack.encode(c, v))
 
     def sensors(self, pkt: SensorPacket) -> list[can.Message]:
         """Sensor frames of cycle pkt.cycle scheduled by the profile (fields not scheduled in
         that cycle are not sent; a scheduled field that is None raises ValueError)."""
         c = _check_cycle(pkt.cycle)
         contract = self.contract
-        specs, due = contract.sensor_schedule(c)
-        arrays = {}
+        _, due = contract.sensor_schedule(c)
+        values = np.zeros(self.n_sensor_values, dtype=np.int64)
         for f in due:
             value = getattr(pkt, _FIELD_ATTR[f])
             if value is None:
                 raise ValueError(
                     f"{f}_counts: None, but profile {contract.profile} carries {f} in cycle {c}"
                 )
-            arrays[f] = self._clip(
-                _SENSOR_KEY[f], as_counts(_FIELD_ATTR[f], value, contract.field_sizes[f])
+            a = self.sensor_offsets[f]
+            values[a : a + contract.field_sizes[f]] = as_counts(
+                _FIELD_ATTR[f], value, contract.field_sizes[f]
             )
-        enc = self._encoders
-        return [enc[s.name](c, arrays, pkt) for s in specs]
+        return self.sensor_frames(c, values)
+
+    def reference_encoder(self, name: str):
+        """The per-message Python encoder of message `name` (the compiled path's reference:
+        `encode(cycle, arrays, pkt) -> can.Message`, with its own E2E counter)."""
+        return self._make_encoder(self.contract.specs[name])
 
     def status(self, pkt: StatusPacket) -> list[can.Message]:
         """ROBOT_STATUS frame(s); the caller decides when (nominally every 10th cycle)."""

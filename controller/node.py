@@ -7,6 +7,7 @@ the emulator, so any robot (or a user's controller in its place) can sit on the 
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -62,7 +63,8 @@ class ControllerStats:
 
 
 class ControllerTrace:
-    """Per-cycle record of the controller's internals (SI units)."""
+    """Per-cycle record of the controller's internals (SI units; t_sent_s on the monotonic
+    clock of time.perf_counter, the emulator trace's wall_s clock)."""
 
     COLUMNS = (
         "cycle",
@@ -75,13 +77,15 @@ class ControllerTrace:
         "target_y_m",
         "com_x_m",
         "com_y_m",
+        "t_sent_s",
     )
 
     def __init__(self) -> None:
         self.rows: list[tuple] = []
         self.q_cmd: list[np.ndarray] = []
 
-    def append(self, res: CycleResult, compute_us: float) -> None:
+    def append(self, res: CycleResult, compute_us: float, t_sent_s: float = math.nan) -> None:
+        """One cycle; ``t_sent_s``: perf_counter (s) after its command went out."""
         self.rows.append(
             (
                 res.cycle,
@@ -92,6 +96,7 @@ class ControllerTrace:
                 res.pitch_est_rad,
                 *res.target_xy_m,
                 *res.com_xy_m,
+                t_sent_s,
             )
         )
         self.q_cmd.append(res.q_cmd_rad)
@@ -199,8 +204,9 @@ class ControllerNode:
                 self.core.law = None  # the next step starts the law from the held posture
         # Heartbeat carries the compute time up to encoding; the trace includes encode + send.
         self._send(res, (time.perf_counter_ns() - t0) / 1e3)
-        compute_us = (time.perf_counter_ns() - t0) / 1e3
-        self.trace.append(res, compute_us)
+        t1 = time.perf_counter_ns()
+        compute_us = (t1 - t0) / 1e3
+        self.trace.append(res, compute_us, t1 * 1e-9)
         if self.on_cycle is not None:
             self.on_cycle(res, compute_us, self.core)
         self._last_sensor_cycle = pkt.cycle

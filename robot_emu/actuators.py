@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robot_emu import _kernels as _k
 from robot_emu import hoap3
 
 
@@ -151,6 +152,33 @@ class ServoBank:
         self._last_valid_t_s = cycle * self.config.cycle_s
         self.hold = False
         return CommandResult(True, n)
+
+    def command_counts(
+        self,
+        q_counts: np.ndarray,
+        bus_idx: np.ndarray,
+        counts_per_rad: float,
+        base_rad: np.ndarray,
+        cycle: int,
+    ) -> int:
+        """``command`` of a bus command in one compiled call: the 21-joint target is
+        ``base_rad`` with joints ``bus_idx`` at ``q_counts / counts_per_rad`` (always finite).
+        Returns the number of joint values clamped (as ``command(...).clamped``)."""
+        target = np.empty(hoap3.N_BUS)
+        n = _k.command_targets(
+            np.asarray(q_counts, dtype=np.int64),
+            bus_idx,
+            counts_per_rad,
+            base_rad,
+            self.lower_rad,
+            self.upper_rad,
+            target,
+        )
+        self.clamped += n
+        self._target = target
+        self._last_valid_t_s = cycle * self.config.cycle_s
+        self.hold = False
+        return n
 
     def tick(self, t_s: float, q_measured_rad: np.ndarray | None = None) -> np.ndarray:
         """Targets (21,) rad to apply at time t_s; enters hold after timeout_s without commands.

@@ -111,7 +111,10 @@ class FaultySensor:
         self._w.add(window)
 
     def sample(self, true_value, dt_s: float) -> np.ndarray:
-        counts = self.inner.sample(true_value, dt_s)
+        return self.apply(self.inner.sample(true_value, dt_s))
+
+    def apply(self, counts: np.ndarray) -> np.ndarray:
+        """The inner model's counts of this sample, with the open windows' faults applied."""
         opened, _ = self._w.transitions()
         for i, _w in opened:
             self._w._open[i] = counts.copy()  # value frozen by 'stuck'
@@ -162,6 +165,9 @@ class FaultyServos:
 
     def command(self, q_target_rad, cycle: int):
         return self.inner.command(q_target_rad, cycle)
+
+    def command_counts(self, *args) -> int:
+        return self.inner.command_counts(*args)
 
     def tick(self, t_s: float, q_measured_rad=None) -> np.ndarray:
         targets = self.inner.tick(t_s, q_measured_rad)

@@ -138,6 +138,9 @@ class EmulatorNode:
         self._own_bus = bus is None
         self.bus = bus or canlink.open_bus(config.bus, fd=self.contract.is_fd)
         self.tx = self.contract.robot_tx()
+        self.tx.warm_up()
+        self._values = np.zeros(self.tx.n_sensor_values, dtype=np.int64)
+        self._offsets = tuple(self.tx.sensor_offsets[f] for f in ("q", "gyro", "accel", "fsr"))
         self.rx = self.contract.robot_rx()
         if config.secoc_key is not None:  # SecOC (canlink/secoc.py)
             from canlink.secoc import Verifier
@@ -284,15 +287,13 @@ class EmulatorNode:
             self._handle(msg, cycle)
 
     def _frames(self, cycle: int, readings) -> list[can.Message]:
-        """Sensor frames (and every ``status_every`` cycles ROBOT_STATUS) of ``cycle``."""
-        pkt = canlink.SensorPacket(
-            cycle=cycle,
-            q_counts=np.asarray(readings.encoder_counts)[self._bus_idx],
-            gyro_counts=readings.gyro_counts,
-            accel_counts=readings.accel_counts,
-            fsr_counts=readings.fsr_counts,
-        )
-        return self.tx.sensors(pkt)
+        """Sensor frames of ``cycle`` (the fields its schedule carries)."""
+        v, (oq, og, oa, of), nq = self._values, self._offsets, len(self._bus_idx)
+        v[oq : oq + nq] = readings.encoder_counts[self._bus_idx]
+        v[og : og + 3] = readings.gyro_counts
+        v[oa : oa + 3] = readings.accel_counts
+        v[of : of + 8] = readings.fsr_counts
+        return self.tx.sensor_frames(cycle, v)
 
     def _status_frames(self, cycle: int) -> list[can.Message]:
         if cycle % self.cfg.status_every:
@@ -375,7 +376,9 @@ class EmulatorNode:
             if cmd is not None:
                 stats.connected = True
                 stats.commands_accepted += 1
-                servos.command(self._command_rad(cmd.q_counts), cmd.cycle)
+                servos.command_counts(
+                    cmd.q_counts, self._bus_idx, self.counts_per_rad, self._cmd_full, cmd.cycle
+                )
             targets = servos.tick(k * dt)
             world.set_joint_targets(targets, over_steps=self._steps_per_cycle)
             trace.end(cmd is not None, servos.hold, sync_wall[-1])

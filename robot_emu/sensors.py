@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from robot_emu import _kernels as _k
 from robot_emu import hoap3
 
 G_MPS2 = 9.80665
@@ -158,23 +159,41 @@ class Encoders:
 
 
 class _NormalStream:
-    """Standard normal draws in blocks (one Generator call per _BLOCK samples), rows as lists.
+    """Standard normal draws in blocks (one Generator call per _BLOCK samples).
 
-    Deterministic for a given Generator; numpy call overhead per sample would dominate here.
+    Deterministic for a given Generator, whatever the block size (the Generator fills blocks
+    in order). Rows as lists for the Python models (numpy call overhead per sample would
+    dominate there), as array rows for the compiled path; small blocks keep each refill short
+    (no stall in a 1 kHz loop).
     """
 
-    _BLOCK = 512
+    _BLOCK = 64
 
     def __init__(self, rng: np.random.Generator, width: int) -> None:
         self.rng, self.width = rng, width
-        self._rows: list[list[float]] = []
+        self._block = np.zeros((0, width))
+        self._rows: list[list[float]] | None = None
+        self._i = 0
+
+    def _refill(self) -> None:
+        self._block = self.rng.standard_normal((self._BLOCK, self.width))
+        self._rows = None
         self._i = 0
 
     def next(self) -> list[float]:
-        if self._i >= len(self._rows):
-            self._rows = self.rng.standard_normal((self._BLOCK, self.width)).tolist()
-            self._i = 0
+        if self._i >= len(self._block):
+            self._refill()
+        if self._rows is None:
+            self._rows = self._block.tolist()
         row = self._rows[self._i]
+        self._i += 1
+        return row
+
+    def next_array(self) -> np.ndarray:
+        """The next row as a read-only array view (the compiled path)."""
+        if self._i >= len(self._block):
+            self._refill()
+        row = self._block[self._i]
         self._i += 1
         return row
 
@@ -191,27 +210,33 @@ class Gyro:
         self.config, self.rng = config, rng
         self.scale = 1.0 + rng.normal(0.0, 1.0, 3) * config.scale_sigma
         self.turn_on_bias_radps = rng.normal(0.0, 1.0, 3) * config.bias_sigma_radps
-        self._bias = self.turn_on_bias_radps.tolist()
-        self._scale = self.scale.tolist()
-        self._y = [0.0, 0.0, 0.0]
+        # state (float64 arrays: the compiled path of SensorSuite updates them in place)
+        self._bias = self.turn_on_bias_radps.copy()
+        self._scale = self.scale.copy()
+        self._y = np.zeros(3)
         self._noise = _NormalStream(rng, 6)  # 3 bias-walk steps, 3 white-noise samples
         self._alpha_dt = (None, 1.0)
 
     @property
     def bias_radps(self) -> np.ndarray:
         """Current bias (turn-on + random walk), rad/s, IMU frame."""
-        return np.array(self._bias)
+        return self._bias.copy()
 
     def reset(self, true_radps) -> None:
         """Set the filter state as if the input had been constant for a long time."""
-        self._y = [self._scale[i] * float(true_radps[i]) + self._bias[i] for i in range(3)]
+        for i in range(3):
+            self._y[i] = self._scale[i] * float(true_radps[i]) + self._bias[i]
+
+    def alpha(self, dt_s: float) -> float:
+        """Low-pass coefficient at sample period ``dt_s`` (cached)."""
+        if self._alpha_dt[0] != dt_s:
+            self._alpha_dt = (dt_s, _lowpass_alpha(self.config.cutoff_hz, dt_s))
+        return self._alpha_dt[1]
 
     def sample(self, true_radps, dt_s: float) -> np.ndarray:
         """True angular velocity (3,) rad/s in the IMU frame -> counts (3,) int64."""
         c = self.config
-        if self._alpha_dt[0] != dt_s:
-            self._alpha_dt = (dt_s, _lowpass_alpha(c.cutoff_hz, dt_s))
-        alpha = self._alpha_dt[1]
+        alpha = self.alpha(dt_s)
         n = self._noise.next()
         rw = c.bias_rw_radps_sqrt_s * math.sqrt(dt_s)
         bias, y, scale = self._bias, self._y, self._scale
@@ -234,20 +259,25 @@ class Accelerometer:
     def __init__(self, config: AccelConfig, rng: np.random.Generator) -> None:
         self.config, self.rng = config, rng
         self.offset_mps2 = rng.normal(0.0, 1.0, 3) * config.offset_sigma_mps2
-        self._off = self.offset_mps2.tolist()
-        self._y = [0.0, 0.0, 0.0]
+        self._off = self.offset_mps2.copy()
+        self._y = np.zeros(3)  # state (updated in place by the compiled path too)
         self._noise = _NormalStream(rng, 3)
         self._alpha_dt = (None, 1.0)
 
     def reset(self, true_mps2) -> None:
-        self._y = [float(true_mps2[i]) + self._off[i] for i in range(3)]
+        for i in range(3):
+            self._y[i] = float(true_mps2[i]) + self._off[i]
+
+    def alpha(self, dt_s: float) -> float:
+        """Low-pass coefficient at sample period ``dt_s`` (cached)."""
+        if self._alpha_dt[0] != dt_s:
+            self._alpha_dt = (dt_s, _lowpass_alpha(self.config.cutoff_hz, dt_s))
+        return self._alpha_dt[1]
 
     def sample(self, true_mps2, dt_s: float) -> np.ndarray:
         """True specific force (3,) m/s^2 in the IMU frame -> counts (3,) int64."""
         c = self.config
-        if self._alpha_dt[0] != dt_s:
-            self._alpha_dt = (dt_s, _lowpass_alpha(c.cutoff_hz, dt_s))
-        alpha = self._alpha_dt[1]
+        alpha = self.alpha(dt_s)
         n = self._noise.next()
         y, off = self._y, self._off
         q, sigma, sat = c.mps2_per_count, c.noise_counts, c.saturation_counts
@@ -406,7 +436,13 @@ class SensorReadings:
 
 
 class SensorSuite:
-    """All sensor models of the robot, seeded from one SeedSequence."""
+    """All sensor models of the robot, seeded from one SeedSequence.
+
+    ``sample`` runs the four stock models in one compiled call (robot_emu._kernels, held to
+    the models' own ``sample`` bit for bit by the tests). A model replaced by another object
+    runs its own ``sample``; a wrapper with ``inner`` and ``apply(counts)`` (the fault
+    injection of robot_emu.faults) gets the compiled counts of its stock inner model.
+    """
 
     def __init__(self, config: SensorConfig, seed_seq: np.random.SeedSequence) -> None:
         rngs = [np.random.Generator(np.random.PCG64(s)) for s in seed_seq.spawn(4)]
@@ -415,21 +451,106 @@ class SensorSuite:
         self.gyro = Gyro(config.gyro, rngs[1])
         self.accel = Accelerometer(config.accel, rngs[2])
         self.fsr = FootForceSensors(config.fsr, rngs[3])
+        self._par = np.zeros(_k.N_PARAMS)
+        self._par_dt: float | None = None
+        self._inputs = np.zeros(3 + 3 + 8)  # gyro, accel, FSR true values (one array)
+        self.compiled = True
+        """False: every model runs its Python ``sample`` (the reference)."""
+
+    def _params(self, dt_s: float) -> np.ndarray:
+        if self._par_dt != dt_s:
+            g, a, f, p = self.config.gyro, self.config.accel, self.config.fsr, self._par
+            p[_k.P_CPR] = self.config.encoder.counts_per_rad
+            p[_k.P_G_ALPHA] = self._stock("gyro").alpha(dt_s)
+            p[_k.P_G_RW] = g.bias_rw_radps_sqrt_s * math.sqrt(dt_s)
+            p[_k.P_G_Q], p[_k.P_G_SIGMA], p[_k.P_G_SAT] = (
+                g.radps_per_count,
+                g.noise_counts,
+                g.saturation_counts,
+            )
+            p[_k.P_A_ALPHA] = self._stock("accel").alpha(dt_s)
+            p[_k.P_A_Q], p[_k.P_A_SIGMA], p[_k.P_A_SAT] = (
+                a.mps2_per_count,
+                a.noise_counts,
+                a.saturation_counts,
+            )
+            p[_k.P_F_SIGMA], p[_k.P_F_Q], p[_k.P_F_SAT] = (
+                f.noise_sigma_n,
+                f.n_per_count,
+                f.saturation_counts,
+            )
+            self._par_dt = dt_s
+        return self._par
+
+    _STOCK = {"encoders": Encoders, "gyro": Gyro, "accel": Accelerometer, "fsr": FootForceSensors}
+
+    def _stock(self, name: str):
+        """The stock model under `name`'s wrappers, or None if it is not one."""
+        m = getattr(self, name)
+        while type(m) is not self._STOCK[name]:
+            if not (hasattr(m, "inner") and hasattr(m, "apply")):
+                return None
+            m = m.inner
+        return m
+
+    def _compilable(self) -> bool:
+        if not self.compiled or self.encoders.config.noise_counts > 0:
+            return False  # encoder noise draws per call: the Python model keeps its stream
+        return all(self._stock(n) is not None for n in self._STOCK)
 
     def sample(
         self,
         t_s: float,
         q_bus_rad: np.ndarray,
-        omega_imu_radps: np.ndarray,
-        specific_force_imu_mps2: np.ndarray,
-        fsr_true_n: np.ndarray,
+        omega_imu_radps,
+        specific_force_imu_mps2,
+        fsr_true_n,
         dt_s: float,
     ) -> SensorReadings:
-        return SensorReadings(
-            t_s,
-            self.encoders.sample(q_bus_rad, dt_s),
-            self.gyro.sample(omega_imu_radps, dt_s),
-            self.accel.sample(specific_force_imu_mps2, dt_s),
-            self.fsr.sample(fsr_true_n, dt_s),
-            self,
+        if not self._compilable():
+            return SensorReadings(
+                t_s,
+                self.encoders.sample(q_bus_rad, dt_s),
+                self.gyro.sample(omega_imu_radps, dt_s),
+                self.accel.sample(specific_force_imu_mps2, dt_s),
+                self.fsr.sample(fsr_true_n, dt_s),
+                self,
+            )
+        g, a, f = self._stock("gyro"), self._stock("accel"), self._stock("fsr")
+        x = self._inputs
+        x[0:3] = omega_imu_radps
+        x[3:6] = specific_force_imu_mps2
+        x[6:14] = fsr_true_n
+        out = np.empty(_k.N_OUT, dtype=np.int64)
+        _k.sample_sensors(
+            np.asarray(q_bus_rad, dtype=float),
+            x[0:3],
+            x[3:6],
+            x[6:14],
+            self._params(dt_s),
+            g._bias,
+            g._scale,
+            g._y,
+            a._off,
+            a._y,
+            g._noise.next_array(),
+            a._noise.next_array(),
+            f._noise.next_array(),
+            out,
         )
+        counts = [
+            out[: _k.N_ENC],
+            out[_k.O_GYRO : _k.O_ACCEL],
+            out[_k.O_ACCEL : _k.O_FSR],
+            out[_k.O_FSR :],
+        ]
+        for i, name in enumerate(self._STOCK):
+            m = getattr(self, name)
+            if type(m) is not self._STOCK[name]:  # wrappers, outermost last
+                chain = []
+                while type(m) is not self._STOCK[name]:
+                    chain.append(m)
+                    m = m.inner
+                for w in reversed(chain):
+                    counts[i] = w.apply(counts[i])
+        return SensorReadings(t_s, *counts, self)

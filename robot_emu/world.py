@@ -21,11 +21,14 @@ import math
 import os
 import tempfile
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
+import sesc
 from robot_emu import HOAP3_URDF, hoap3
+from robot_emu import _kernels as _k
 from robot_emu._pybullet import connect as pb_connect
 from robot_emu._pybullet import pb
 from robot_emu.actuators import ServoConfig
@@ -33,6 +36,10 @@ from robot_emu.ramp import DEFAULT_RAMP, RampProfile, parse_ramp
 from robot_emu.sensors import IMU_POS_CHEST_M, SensorConfig, SensorReadings, SensorSuite
 
 GRAVITY_MPS2 = 9.81
+#: World.truth checks its CoM against PyBullet's link states every this many steps.
+TRUTH_CHECK_EVERY = 100
+_MAX_CONTACTS = 64  # contact points read per step (8 when standing)
+_chain = itertools.chain.from_iterable
 _RAMP_BLOCK = 100  # profile samples evaluated at once (vectorised; small: no stall at 1 kHz)
 # Foot frame axes at q = 0 in the world/ramp frame: x = sole normal (up), y = -y, z = forward.
 _R_FOOT_LEVEL = np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
@@ -163,7 +170,9 @@ class GroundTruth:
 
     t_s; ramp_roll_rad, ramp_pitch_rad, ramp_roll_rate_radps, ramp_pitch_rate_radps: measured
         platform joints; A0 (3, 3) = Rx(roll) @ Ry(pitch), platform orientation in the world.
-    com_world_m (3,): whole-body CoM, sum m_i p_com_i / M over PyBullet's link CoM positions.
+    com_world_m (3,): whole-body CoM: the true model's SESC (eq. 7) at PyBullet's joint
+        positions and base pose, which equals sum m_i p_com_i / M over PyBullet's link CoM
+        positions to round-off (World.truth checks it every TRUTH_CHECK_EVERY steps).
     com_proj_xy_m (2,): gravity (vertical) projection of the CoM, in world XY; the vertical line
         through the CoM meets the ramp plane at com_proj_world_m (3,), whose XY it equals.
     com_height_above_ramp_m: distance of the CoM from the ramp plane (along its normal).
@@ -216,46 +225,42 @@ class GroundTruth:
         self,
         static: _TruthStatic,
         t_s: float,
-        ramp: tuple,
-        base: tuple,
-        link_coms: list,
-        chest: tuple,
-        accel: list,
-        feet: list,
-        contacts: tuple,
-        fsr: np.ndarray,
+        state: np.ndarray,
+        derived: np.ndarray,
+        points: np.ndarray,
         q_bus: np.ndarray,
         qd_bus: np.ndarray,
+        waist: Callable[[], tuple[np.ndarray, np.ndarray]],
     ) -> None:
-        self._s = static
-        self.t_s = t_s
+        # state, derived: snapshots of World's vectors (robot_emu._kernels layouts); points:
+        # the contact points of this step, one row each (foot, foot-frame x y z, force)
+        self._s, self.t_s, self._d, self._points = static, t_s, derived, points
+        o = static.ramp_offset
         (
             self.ramp_roll_rad,
             self.ramp_pitch_rad,
             self.ramp_roll_rate_radps,
             self.ramp_pitch_rate_radps,
-        ) = ramp
-        self._base, self._link_coms, self._chest = base, link_coms, chest
-        self._accel, self._feet, self._contacts = accel, feet, contacts
-        self.fsr_true_n, self.q_rad, self.qd_radps = fsr, q_bus, qd_bus
+        ) = state[o : o + 4].tolist()
+        self._state = state
+        self._waist_of = waist
+        self.q_rad, self.qd_radps = q_bus, qd_bus
 
     def as_dict(self) -> dict:
         """All fields (computes the lazy ones)."""
         return {k: getattr(self, k) for k in self.FIELDS}
 
     @_lazy
-    def A0(self) -> np.ndarray:
-        return ramp_orientation(self.ramp_roll_rad, self.ramp_pitch_rad)
+    def com_world_m(self) -> np.ndarray:
+        return self._d[_k.D_COM : _k.D_COM + 3].copy()
 
     @_lazy
-    def com_world_m(self) -> np.ndarray:
-        lc = self._link_coms
-        P = np.fromiter(itertools.chain(self._base[0], *lc), float, 3 * len(lc) + 3)
-        return self._s.masses @ P.reshape(-1, 3) / self._s.total_mass
+    def A0(self) -> np.ndarray:
+        return self._d[_k.D_A0 : _k.D_A0 + 9].reshape(3, 3).copy()
 
     @_lazy
     def com_proj_xy_m(self) -> np.ndarray:
-        return self.com_world_m[:2].copy()
+        return self._d[_k.D_COM : _k.D_COM + 2].copy()
 
     @_lazy
     def com_proj_world_m(self) -> np.ndarray:
@@ -269,11 +274,7 @@ class GroundTruth:
 
     @_lazy
     def _waist(self) -> tuple[np.ndarray, np.ndarray]:
-        s = self._s
-        R_in = _mat(self._base[1])
-        R = R_in @ s.base_inertial_R.T
-        p = np.array(self._base[0]) - R @ s.base_inertial_pos
-        return p + R @ s.waist_pos, R @ s.waist_R
+        return self._waist_of()
 
     @_lazy
     def base_pos_m(self) -> np.ndarray:
@@ -285,7 +286,7 @@ class GroundTruth:
 
     @_lazy
     def chest_R(self) -> np.ndarray:
-        return np.array(self._chest[0]).reshape(3, 3)
+        return self._d[_k.D_R : _k.D_R + 9].reshape(3, 3).copy()
 
     @_lazy
     def chest_quat_xyzw(self) -> np.ndarray:
@@ -293,32 +294,38 @@ class GroundTruth:
 
     @_lazy
     def trunk_tilt_rad(self) -> float:
-        return math.acos(max(-1.0, min(1.0, self._chest[0][8])))
+        return math.acos(max(-1.0, min(1.0, float(self._d[_k.D_R + 8]))))
 
     @_lazy
     def gyro_true_radps(self) -> np.ndarray:
-        return np.array(self._chest[1]) @ self.chest_R
+        return self._d[_k.D_W : _k.D_W + 3].copy()
 
     @_lazy
     def accel_true_mps2(self) -> np.ndarray:
-        return np.array(self._accel)
+        return self._d[_k.D_A : _k.D_A + 3].copy()
+
+    @_lazy
+    def fsr_true_n(self) -> np.ndarray:
+        return self._d[_k.D_FSR : _k.D_FSR + 8].copy()
 
     @_lazy
     def foot_pos_ramp_m(self) -> np.ndarray:
-        return np.array([p for p, _ in self._feet]) @ self.A0
+        return self._d[_k.D_FOOT_RAMP : _k.D_FOOT_RAMP + 6].reshape(2, 3).copy()
 
     @_lazy
     def foot_contact(self) -> np.ndarray:
         """Per foot (R, L): loaded, or a sole point within FOOT_CONTACT_TOLERANCE_M of the
         platform (a foot unloaded for a few ms by the body's rocking still supports it)."""
-        loaded = [sum(f) > 0.0 for _, f in self._contacts[0]]
-        return np.array([a or b for a, b in zip(loaded, self._contacts[2], strict=True)])
+        d = self._d
+        return np.array([d[_k.D_LOADED + f] > 0 or d[_k.D_NEAR + f] > 0 for f in (0, 1)])
 
     @_lazy
     def _corners(self) -> list[tuple[float, float]]:
         out = []
-        for (p, R), c in zip(self._feet, self.foot_contact, strict=True):
+        feet = self._d[_k.D_FEET : _k.D_FEET + 24].tolist()
+        for f, c in enumerate(self.foot_contact):
             if c:
+                p, R = feet[12 * f : 12 * f + 3], feet[12 * f + 3 : 12 * f + 12]
                 for _, y, z in _SOLE_CORNERS_LIST:  # corner = p + R @ (0, y, z), world XY
                     out.append((p[0] + R[1] * y + R[2] * z, p[1] + R[4] * y + R[5] * z))
         return out
@@ -345,7 +352,7 @@ class GroundTruth:
     def fell_reason(self) -> str:
         if self.trunk_tilt_rad > math.radians(45.0):
             return "trunk tilt > 45 deg"
-        if self._contacts[1]:
+        if self._d[_k.D_OTHER] > 0:
             return "non-foot link touches the ramp"
         if self.com_height_above_ramp_m < 0.15:
             return "CoM < 0.15 m above the ramp"
@@ -360,10 +367,7 @@ class GroundTruth:
 class _TruthStatic:
     masses: np.ndarray
     total_mass: float
-    base_inertial_pos: np.ndarray
-    base_inertial_R: np.ndarray
-    waist_pos: np.ndarray
-    waist_R: np.ndarray
+    ramp_offset: int  # of the platform angles in the state vector
 
 
 def rot_x(a: float) -> np.ndarray:
@@ -558,6 +562,7 @@ class World:
         self._load_robot()
         seq = np.random.SeedSequence(int(cfg.seed))
         self.sensors = SensorSuite(cfg.sensors, seq.spawn(1)[0])
+        self._wp = self._world_params()
         self._k = 0
         self._ramp_block_start = -1
         self._reset_pose_and_settle()
@@ -634,6 +639,10 @@ class World:
                 self.robot_id = pb.loadURDF(
                     path, [0, 0, 0.5], flags=flags, useFixedBase=False, physicsClientId=c
                 )
+            # The true model's SESC (rooted at the URDF root, PyBullet's base link): the whole-
+            # body CoM (and the WAIST pose) from the joint states and the base pose, instead of
+            # every link's state.
+            self._com_model = sesc.Sesc(sesc.KinematicTree.from_urdf(path))
         rid = self.robot_id
         n = pb.getNumJoints(rid, physicsClientId=c)
         self._n_links = n
@@ -649,6 +658,13 @@ class World:
         self._movable = sorted(hoap3.MOVABLE_JOINTS, key=lambda j: joint_index[j])
         self._movable_idx = [joint_index[j] for j in self._movable]
         self._bus_pos_in_movable = np.array([self._movable.index(j) for j in hoap3.BUS_JOINTS])
+        m = self._com_model
+        if sorted(m.joint_names) != sorted(self._movable):
+            raise RuntimeError("World: the URDF's SESC and PyBullet disagree on the joints")
+        self._com_q_pos = np.array([self._movable.index(j) for j in m.joint_names], dtype=np.intp)
+        self._com_data = m.create_data()
+        self.truth_com_check_m = 0.0
+        """Largest |SESC CoM - PyBullet link-state CoM| seen by World.truth's checks (m)."""
         limits = (
             hoap3.PEAK_TORQUE_NM
             if self.config.servo.torque_limit == "peak"
@@ -708,16 +724,34 @@ class World:
             for f in hoap3.FOOT_LINKS
         ]
         self._imu_pos_chest = tuple(IMU_POS_CHEST_M)
-        parent, wp, wR, fixed = offsets["WAIST"]  # WAIST hangs off the base by a fixed joint
-        assert parent == "base_link" and fixed
-        self._truth_static = _TruthStatic(
-            self._masses,
-            self.total_mass_kg,
-            self._base_inertial_pos,
-            self._base_inertial_R,
-            wp,
-            wR,
-        )
+        # state after a step (_kernels.state_size / N_DERIVED; _post_step fills them)
+        self._n_movable = nm = len(self._movable)
+        self._state = np.zeros(_k.state_size(nm))
+        self._derived = np.zeros(_k.N_DERIVED)
+        self._v_prev = np.zeros(3)
+        self._v_valid = False
+        self._truth_static = _TruthStatic(self._masses, self.total_mass_kg, 2 * nm + 30)
+        self._points = np.zeros((_MAX_CONTACTS, _k.POINT_WIDTH))
+        self._no_contacts = np.zeros((0, _k.CONTACT_WIDTH))
+        self._q_model = np.zeros(len(self._com_q_pos))
+        self._R_base = np.zeros((3, 3))
+
+    def _world_params(self) -> np.ndarray:
+        """The constant inputs of _kernels.derive_state (layout W_* there)."""
+        wp = np.zeros(_k.N_WORLD_PARAMS)
+        wp[_k.W_IMU : _k.W_IMU + 3] = IMU_POS_CHEST_M
+        for i, f in enumerate(hoap3.FOOT_LINKS):
+            wp[_k.W_FOOT_P + 3 * i : _k.W_FOOT_P + 3 * i + 3] = self._frames[f][1]
+            wp[_k.W_FOOT_R + 9 * i : _k.W_FOOT_R + 9 * i + 9] = np.ravel(self._frames[f][2])
+        wp[_k.W_BASE_P : _k.W_BASE_P + 3] = self._base_inertial_pos
+        wp[_k.W_BASE_R : _k.W_BASE_R + 9] = self._base_inertial_R.ravel()
+        fsr = self.sensors.fsr
+        wp[_k.W_FSR], wp[_k.W_FSR + 1] = fsr.rear_m, fsr.front_m - fsr.rear_m
+        wp[_k.W_FSR + 2 : _k.W_FSR + 6] = (*fsr.lateral_m["R"], *fsr.lateral_m["L"])
+        wp[_k.W_FEET_LINK : _k.W_FEET_LINK + 2] = self._foot_link
+        wp[_k.W_TOL], wp[_k.W_DT], wp[_k.W_G] = FOOT_CONTACT_TOLERANCE_M, self.dt_s, GRAVITY_MPS2
+        wp[_k.W_COMG] = self._com_data.layout["comg"]
+        return wp
 
     # ------------------------------------------------------------------ frames
 
@@ -783,9 +817,8 @@ class World:
             self._read_joints()
         self._k = 0
         self._k_sensed = -1  # the first sample covers one step
-        self._v_imu = None
+        self._v_valid = False  # no acceleration estimate before the first step: a = 0
         self._post_step()
-        self._v_imu_prev = None  # no acceleration estimate before the first step: a = 0
         self.sensors.gyro.reset(self._omega_imu())
         self.sensors.accel.reset(self._accel_true())
         if self.config.gui:
@@ -814,10 +847,10 @@ class World:
         self._pd_idx = [self._movable_idx[i] for i in pdj]
         self._motor_forces = [self._forces[i] for i in pos]
         self._pd_force = self._force_arr[self._pd_pos]
-        self._pd_pos_list = self._pd_pos.tolist()
         arm = [i for i in pdj if self._movable[i] in hoap3.ARM_JOINTS]
         self._pd_arm_pos = arm
         self._set_pd_caps(inertia, self._targets_all)
+        self._tau = np.zeros(len(self._pd_pos))
         if self._pd_idx:  # switch off PyBullet's default velocity motors on the PD joints
             pb.setJointMotorControlArray(
                 rid, self._pd_idx, pb.VELOCITY_CONTROL, forces=[0.0] * len(pdj), physicsClientId=c
@@ -841,46 +874,42 @@ class World:
         default posture, and gains capped for that one chatter at the step rate (measured with
         the left arm at 75 deg: 500 Hz, +-900 deg/s at the shoulder, +-18 deg/s at the chest
         gyro). A still arm costs one comparison per joint and step."""
-        q = self._q_list
+        q = self._state[: self._n_movable].tolist()
         for i, q0 in zip(self._pd_arm_pos, self._caps_arm_q, strict=True):
             if abs(q[i] - q0) > PD_CAP_REFRESH_RAD:
                 break
         else:
             return
         M = np.array(pb.calculateMassMatrix(self.robot_id, q, physicsClientId=self._cid))
-        self._set_pd_caps(1.0 / np.diag(np.linalg.inv(M))[6:], self._q_all)
+        self._set_pd_caps(1.0 / np.diag(np.linalg.inv(M))[6:], self._state[: self._n_movable])
 
     def _read_joints(self) -> None:
         js = pb.getJointStates(self.robot_id, self._movable_idx, physicsClientId=self._cid)
-        self._q_list = [s[0] for s in js]
-        self._qd_list = [s[1] for s in js]
-        self._q_all = np.array(self._q_list)
-        self._qd_all = np.array(self._qd_list)
+        q, qd, _, _ = zip(*js, strict=True)
+        n, st = self._n_movable, self._state
+        st[:n] = q
+        st[n : 2 * n] = qd
 
     def _apply_robot_targets(self) -> None:
         sc = self.config.servo
         if self._pd_idx:
-            # tau = kp (q_t - q) - kd qd, saturated; per joint in Python (15 joints: numpy's
-            # per-call overhead costs more than the arithmetic)
-            q, qd = self._q_list, self._qd_list
-            if self._targets_list is None:
-                self._targets_list = self._targets_all.tolist()
-            t = self._targets_list
-            tau = []
-            for j, kp, kd, f in zip(
-                self._pd_pos_list,
-                self._kp_list,
-                self._kd_list,
-                self._pd_force.tolist(),  # numpy: fault injection scales it in place
-                strict=True,
-            ):
-                x = kp * (t[j] - q[j]) - kd * qd[j]
-                tau.append(f if x > f else -f if x < -f else x)
+            # tau = kp (q_t - q) - kd qd, saturated (_kernels.pd_torques)
+            n, st, tau = self._n_movable, self._state, self._tau
+            _k.pd_torques(
+                st[:n],
+                st[n : 2 * n],
+                self._targets_all,
+                self._pd_pos,
+                self._kp,
+                self._kd,
+                self._pd_force,  # numpy: fault injection scales it in place
+                tau,
+            )
             pb.setJointMotorControlArray(
                 self.robot_id,
                 self._pd_idx,
                 pb.TORQUE_CONTROL,
-                forces=tau,
+                forces=tau.tolist(),
                 physicsClientId=self._cid,
             )
         if not self._targets_dirty or not self._motor_idx:
@@ -954,9 +983,8 @@ class World:
             self._set_bus_targets(q)
 
     def _set_bus_targets(self, q: np.ndarray) -> None:
-        b = self._bus_pos_in_movable
-        if (self._targets_all[b] != q).any():  # unchanged targets: no motor update needed
-            self._targets_all[b] = q
+        # unchanged targets: no motor update needed
+        if _k.set_targets(q, self._bus_pos_in_movable, self._targets_all):
             self._targets_list = None
             self._targets_dirty = True
 
@@ -979,118 +1007,112 @@ class World:
     # ------------------------------------------------------------------ state
 
     def _post_step(self) -> None:
-        """Read what every cycle needs: joint states, CHEST and foot link states (pure Python
-        arithmetic on tuples: numpy call overhead would dominate for 3-vectors)."""
+        """Read what every cycle needs, in three PyBullet calls (joint states, the CHEST and
+        foot link states, the platform joints), and derive the IMU's true motion, the foot
+        frames and the platform orientation in one compiled call (_kernels.derive_state)."""
+        c, n, st, d = self._cid, self._n_movable, self._state, self._derived
         self._read_joints()
-        ls = pb.getLinkStates(
-            self.robot_id, self._tracked_links, computeLinkVelocity=1, physicsClientId=self._cid
+        # computeForwardKinematics: without it PyBullet returns the link frames from before the
+        # last integration (measured: the whole-body CoM 0.33 mm behind the joint states on a
+        # moving ramp); the velocities are current either way.
+        ch, f0, f1 = pb.getLinkStates(
+            self.robot_id,
+            self._tracked_links,
+            computeLinkVelocity=1,
+            computeForwardKinematics=1,
+            physicsClientId=c,
         )
-        self._tracked = ls
-        ch = ls[0]
-        R = pb.getMatrixFromQuaternion(ch[5])  # row-major 3x3
-        ix, iy, iz = self._imu_pos_chest
-        (lx, ly, lz), (cx, cy, cz) = ch[4], ch[0]
-        rx = lx + R[0] * ix + R[1] * iy + R[2] * iz - cx
-        ry = ly + R[3] * ix + R[4] * iy + R[5] * iz - cy
-        rz = lz + R[6] * ix + R[7] * iy + R[8] * iz - cz
-        (vx, vy, vz), (wx, wy, wz) = ch[6], ch[7]
-        self._imu_R, self._imu_w_world = R, ch[7]
-        self._v_imu_prev = self._v_imu
-        self._v_imu = (vx + wy * rz - wz * ry, vy + wz * rx - wx * rz, vz + wx * ry - wy * rx)
+        (r, rd, _, _), (p, pd, _, _) = pb.getJointStates(self.ramp_id, [0, 1], physicsClientId=c)
+        base_p, base_q = pb.getBasePositionAndOrientation(self.robot_id, physicsClientId=c)
+        st[2 * n : 2 * n + 30] = (
+            ch[0] + ch[4] + ch[5] + ch[6] + ch[7] + f0[4] + f0[5] + f1[4] + f1[5]
+        )
+        st[2 * n + 30 : 2 * n + 34] = (r, p, rd, pd)
+        st[2 * n + 34 :] = base_p + base_q
+        cps = pb.getContactPoints(self.robot_id, self.ramp_id, physicsClientId=c)
+        if cps:
+            rows = np.fromiter(
+                _chain(
+                    (cp[3],)
+                    + cp[5]
+                    + (cp[8], cp[9])
+                    + cp[7]
+                    + (cp[10],)
+                    + cp[11]
+                    + (cp[12],)
+                    + cp[13]
+                    for cp in cps[:_MAX_CONTACTS]
+                ),
+                float,
+            ).reshape(-1, _k.CONTACT_WIDTH)
+        else:
+            rows = self._no_contacts
+        self._n_contacts = len(rows)
+        self._v_prev[:] = d[_k.D_V : _k.D_V + 3]
+        _k.derive_state(
+            st,
+            n,
+            self._wp,
+            rows,
+            self._v_prev,
+            self._v_valid,
+            self._q_model,
+            self._com_q_pos,
+            self._com_model._mf,
+            self._com_data.buf,
+            self._R_base,
+            self._points,
+            d,
+        )
+        self._v_valid = True
         self._cache = {}
 
-    def _accel_true(self) -> list[float]:
+    def _accel_true(self) -> np.ndarray:
         """Specific force (m/s^2) at the IMU point in the IMU frame (velocity differencing)."""
-        v, vp, R = self._v_imu, self._v_imu_prev, self._imu_R
-        if vp is None:
-            a = (0.0, 0.0, GRAVITY_MPS2)
-        else:
-            k = 1.0 / self.dt_s
-            a = ((v[0] - vp[0]) * k, (v[1] - vp[1]) * k, (v[2] - vp[2]) * k + GRAVITY_MPS2)
-        return [R[i] * a[0] + R[3 + i] * a[1] + R[6 + i] * a[2] for i in range(3)]
+        return self._derived[_k.D_A : _k.D_A + 3]
 
-    def _omega_imu(self) -> list[float]:
-        w, R = self._imu_w_world, self._imu_R
-        return [R[i] * w[0] + R[3 + i] * w[1] + R[6 + i] * w[2] for i in range(3)]
+    def _omega_imu(self) -> np.ndarray:
+        """True angular velocity (rad/s) of the IMU, IMU frame."""
+        return self._derived[_k.D_W : _k.D_W + 3]
 
     def _foot_frames(self) -> list[tuple[tuple, tuple]]:
         """R_FOOT, L_FOOT frames after the last step: (origin, row-major rotation) tuples."""
         if "feet" not in self._cache:
-            out = []
-            for ls, (p, R) in zip(self._tracked[1:], self._foot_offsets, strict=True):
-                L = pb.getMatrixFromQuaternion(ls[5])
-                o = ls[4]
-                pos = (
-                    o[0] + L[0] * p[0] + L[1] * p[1] + L[2] * p[2],
-                    o[1] + L[3] * p[0] + L[4] * p[1] + L[5] * p[2],
-                    o[2] + L[6] * p[0] + L[7] * p[1] + L[8] * p[2],
-                )
-                if R is None:  # identity offset (the usual case)
-                    rot = L
-                else:
-                    rot = tuple((np.array(L).reshape(3, 3) @ R).ravel().tolist())
-                out.append((pos, rot))
-            self._cache["feet"] = out
+            d = self._derived[_k.D_FEET : _k.D_FEET + 24].tolist()
+            self._cache["feet"] = [
+                (tuple(d[0:3]), tuple(d[3:12])),
+                (tuple(d[12:15]), tuple(d[15:24])),
+            ]
         return self._cache["feet"]
 
     def _contacts(self) -> tuple[list[tuple[list, list]], bool, list[bool]]:
         """Per foot (contact points in the foot frame, forces along the sole normal N), whether
         a non-foot link touches the platform, and per foot whether a sole point is within
-        FOOT_CONTACT_TOLERANCE_M of it."""
+        FOOT_CONTACT_TOLERANCE_M of it (from _kernels.derive_state)."""
         if "ct" not in self._cache:
-            cps = pb.getContactPoints(self.robot_id, self.ramp_id, physicsClientId=self._cid)
-            fr, fl = self._foot_link
             feet: list[tuple[list, list]] = [([], []), ([], [])]
-            near = [False, False]
-            other = False
-            frames = self._foot_frames() if cps else None
-            for cp in cps:
-                la = cp[3]
-                i = 0 if la == fr else 1 if la == fl else -1
-                if i < 0:
-                    other = True
-                    continue
-                if cp[8] <= FOOT_CONTACT_TOLERANCE_M:
-                    near[i] = True
-                (ox, oy, oz), R = frames[i]
-                dx, dy, dz = cp[5][0] - ox, cp[5][1] - oy, cp[5][2] - oz
-                feet[i][0].append(
-                    (
-                        dx * R[0] + dy * R[3] + dz * R[6],
-                        dx * R[1] + dy * R[4] + dz * R[7],
-                        dx * R[2] + dy * R[5] + dz * R[8],
-                    )
-                )
-                # The sensors feel the force along the sole normal (foot x axis), friction
-                # included: PyBullet keeps a persistent contact's normal from when it formed,
-                # so after the ramp tilts cp[9] is along a stale direction (measured: the
-                # vertical, 5 deg off the sole normal; the CoP of cp[9] was then 0.5 mm from
-                # the static CoM projection).
-                (n0, n1, n2), (a0, a1, a2), (b0, b1, b2) = cp[7], cp[11], cp[13]
-                feet[i][1].append(
-                    cp[9] * (n0 * R[0] + n1 * R[3] + n2 * R[6])
-                    + cp[10] * (a0 * R[0] + a1 * R[3] + a2 * R[6])
-                    + cp[12] * (b0 * R[0] + b1 * R[3] + b2 * R[6])
-                )
-            self._cache["ct"] = (feet, other, near)
+            for f, x, y, z, force in self._points[: self._n_contacts].tolist():
+                if f >= 0:
+                    feet[int(f)][0].append((x, y, z))
+                    feet[int(f)][1].append(force)
+            d = self._derived
+            near = [bool(d[_k.D_NEAR]), bool(d[_k.D_NEAR + 1])]
+            self._cache["ct"] = (feet, bool(d[_k.D_OTHER]), near)
         return self._cache["ct"]
 
     def _joint_states(self) -> tuple[np.ndarray, np.ndarray]:
         """Bus joint positions (rad) and velocities (rad/s) after the last step."""
         if "js" not in self._cache:
-            b = self._bus_pos_in_movable
-            q, qd = self._q_all[b], self._qd_all[b]
+            b, n, st = self._bus_pos_in_movable, self._n_movable, self._state
+            q, qd = st[:n][b], st[n : 2 * n][b]
             q.flags.writeable = qd.flags.writeable = False  # shared by sense() and truth()
             self._cache["js"] = (q, qd)
         return self._cache["js"]
 
-    def _fsr_true(self) -> list[float]:
-        """True forces (8,) N on the FSRs, from the platform contact normal forces."""
-        if "fsr" not in self._cache:
-            (pr, fr), (pl, fl) = self._contacts()[0]
-            d = self.sensors.fsr.distribute
-            self._cache["fsr"] = d("R", pr, fr) + d("L", pl, fl)
-        return self._cache["fsr"]
+    def _fsr_true(self) -> np.ndarray:
+        """True forces (8,) N on the FSRs, from the platform contact forces (the kernel's split
+        of FootForceSensors.distribute)."""
+        return self._derived[_k.D_FSR : _k.D_FSR + 8]
 
     def bus_joint_positions_rad(self) -> np.ndarray:
         """True positions (21,) rad of the bus joints, Fujitsu ID order."""
@@ -1108,35 +1130,57 @@ class World:
         )
 
     def ramp_state(self) -> tuple[float, float, float, float]:
-        """Measured platform (roll, pitch, roll rate, pitch rate) rad, rad/s from PyBullet."""
-        (r, rd, _, _), (p, pd, _, _) = pb.getJointStates(
-            self.ramp_id, [0, 1], physicsClientId=self._cid
-        )
+        """Measured platform (roll, pitch, roll rate, pitch rate) rad, rad/s from PyBullet
+        (read after the last step)."""
+        o = 2 * self._n_movable + 30
+        r, p, rd, pd = self._state[o : o + 4].tolist()  # (_kernels.state_size)
         return r, p, rd, pd
 
     def com_world_m(self) -> np.ndarray:
-        """Whole-body CoM (world, m): sum m_i p_com_i / M over PyBullet's link CoM positions."""
-        return self.truth().com_world_m
+        """Whole-body CoM (world, m) after the last step (see GroundTruth.com_world_m)."""
+        return self._com_world()
+
+    def com_world_m_pybullet(self) -> np.ndarray:
+        """Whole-body CoM (world, m) from PyBullet alone: sum m_i p_com_i / M over its base and
+        link CoM positions (the reference World.truth is checked against)."""
+        c, rid = self._cid, self.robot_id
+        base = pb.getBasePositionAndOrientation(rid, physicsClientId=c)[0]
+        ls = pb.getLinkStates(rid, self._all_links, computeForwardKinematics=1, physicsClientId=c)
+        P = np.array([base, *(s[0] for s in ls)])
+        return self._masses @ P / self.total_mass_kg
+
+    def _com_world(self) -> np.ndarray:
+        """CoM (world, m): the true model's SESC at the joint states, placed by the base pose
+        (both read after the last step; _kernels.derive_state)."""
+        return self._derived[_k.D_COM : _k.D_COM + 3].copy()
 
     def truth(self) -> GroundTruth:
         """Ground truth after the last step: a snapshot, derived fields computed on access."""
-        c, rid = self._cid, self.robot_id
-        base = pb.getBasePositionAndOrientation(rid, physicsClientId=c)
-        ls = pb.getLinkStates(rid, self._all_links, physicsClientId=c)
+        if self._k % TRUTH_CHECK_EVERY == 0:
+            d = float(np.abs(self._com_world() - self.com_world_m_pybullet()).max())
+            self.truth_com_check_m = max(self.truth_com_check_m, d)
         q, qd = self._joint_states()
+        n, st = self._n_movable, self._state.copy()
+        model, q_pos = self._com_model, self._com_q_pos
+
+        def waist() -> tuple[np.ndarray, np.ndarray]:  # from this step's base and joints
+            data = model.create_data()
+            sesc.forward_kinematics(model, data, st[:n][q_pos])
+            R, p = sesc.frame_placement(model, data, "WAIST")
+            base = st[2 * n + 34 :]
+            R_base = _mat(base[3:]) @ self._base_inertial_R.T
+            p_base = base[:3] - R_base @ self._base_inertial_pos
+            return p_base + R_base @ p, R_base @ R
+
         return GroundTruth(
             self._truth_static,
             self.t_s,
-            self.ramp_state(),
-            base,
-            [s[0] for s in ls],
-            (self._imu_R, self._imu_w_world),
-            self._accel_true(),
-            self._foot_frames(),
-            self._contacts(),
-            np.array(self._fsr_true()),
+            st,
+            self._derived.copy(),
+            self._points[: self._n_contacts].copy(),
             q,
             qd,
+            waist,
         )
 
     def close(self) -> None:

@@ -120,3 +120,25 @@ def test_bad_servo_config(kwargs, needle):
 def test_bad_initial_target():
     with pytest.raises(ValueError, match="initial_target_rad"):
         ServoBank(initial_target_rad=np.zeros(3))
+
+
+def test_command_counts_equals_command_of_the_converted_target():
+    """The compiled bus-command path against ServoBank.command of the rad target (bit for bit),
+    with values far outside the limits so that clamping counts too."""
+    from robot_emu.hoap3 import COUNTS_PER_RAD, DEFAULT_POSTURE_BUS_RAD
+
+    rng = np.random.default_rng(3)
+    base = np.asarray(DEFAULT_POSTURE_BUS_RAD, dtype=float)
+    for bus_idx in (np.arange(21), np.array([0, 1, 5, 6, 7, 11])):
+        fast, ref = ServoBank(), ServoBank()
+        for cycle in range(50):
+            counts = rng.integers(-32768, 32768, bus_idx.size)
+            n = fast.command_counts(counts, bus_idx.astype(np.intp), COUNTS_PER_RAD, base, cycle)
+            q = base.copy()
+            q[bus_idx] = counts.astype(float) / COUNTS_PER_RAD
+            res = ref.command(q, cycle)
+            assert n == res.clamped
+            np.testing.assert_array_equal(fast.target_rad, ref.target_rad)
+            t = 0.001 * cycle
+            np.testing.assert_array_equal(fast.tick(t), ref.tick(t))
+        assert fast.clamped == ref.clamped > 0
