@@ -178,7 +178,8 @@ class GroundTruth:
     com_height_above_ramp_m: distance of the CoM from the ramp plane (along its normal).
     base_pos_m, base_quat_xyzw: WAIST frame pose; chest_quat_xyzw, chest_R: CHEST frame
         orientation; trunk_tilt_rad: angle of the CHEST z axis from the vertical.
-    foot_pos_ramp_m (2, 3): R, L foot frame origins in the platform frame (for slip).
+    foot_pos_m (2, 3), foot_pos_ramp_m (2, 3): R, L foot frame origins in the world and in the
+        platform frame (for slip).
     foot_contact (2,): foot touches the platform with positive normal force.
     support_polygon_xy_m (k, 2): CCW convex hull of the sole corners of the feet in contact,
         world XY; empty (0, 2) when no foot touches.
@@ -207,6 +208,7 @@ class GroundTruth:
         "chest_quat_xyzw",
         "chest_R",
         "trunk_tilt_rad",
+        "foot_pos_m",
         "foot_pos_ramp_m",
         "foot_contact",
         "sole_corners_xy_m",
@@ -307,6 +309,18 @@ class GroundTruth:
     @_lazy
     def fsr_true_n(self) -> np.ndarray:
         return self._d[_k.D_FSR : _k.D_FSR + 8].copy()
+
+    @_lazy
+    def foot_pos_m(self) -> np.ndarray:
+        """(2, 3) R, L foot frame origins, world frame."""
+        d = self._d[_k.D_FEET : _k.D_FEET + 24].reshape(2, 12)
+        return d[:, :3].copy()
+
+    @_lazy
+    def _feet(self) -> list[tuple[tuple, tuple]]:
+        """R, L foot frames: (origin, row-major rotation) tuples (world frame)."""
+        d = self._d[_k.D_FEET : _k.D_FEET + 24].tolist()
+        return [(tuple(d[0:3]), tuple(d[3:12])), (tuple(d[12:15]), tuple(d[15:24]))]
 
     @_lazy
     def foot_pos_ramp_m(self) -> np.ndarray:

@@ -34,7 +34,7 @@ def _si(readings):
 
 def _com_error_m(truth) -> float:
     """CoM gravity projection against the midpoint of the two sole centres (world XY)."""
-    mid = np.mean([p for p, _ in truth._feet], axis=0)[:2]
+    mid = truth.foot_pos_m.mean(axis=0)[:2]
     return float(np.linalg.norm(np.asarray(truth.com_proj_xy_m) - mid))
 
 

@@ -1,0 +1,91 @@
+"""`hil rt-check`: will 1 kHz real time hold here, and with what margin (hil/rtcheck.py)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from hil.errors import UserError
+from hil.units import duration_arg
+
+EXAMPLES = """examples:
+  hil rt-check                       # timer wake-up probe + a 3 s real-time run, plain verdict
+  hil rt-check --seconds 10 --json   # longer, one JSON object
+  hil rt-check --profile classic     # the 2 ms classic-CAN cycle
+
+exit status: 0 if real time holds (even with a thin margin), 1 if it does not, 2 on bad input.
+"""
+
+
+def register(sub) -> None:
+    import canlink
+
+    p = sub.add_parser(
+        "rt-check",
+        help="measure timer jitter and the loop's cost: will 1 kHz real time hold here?",
+        description="Measure this machine's timer wake-up jitter and the emulator's and the "
+        "controller's cycle cost in real-time scheduling, and say whether real time holds "
+        "and with what margin.",
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--seconds",
+        type=duration_arg,
+        default=3.0,
+        metavar="S",
+        help="length of the real-time run (default 3)",
+    )
+    p.add_argument("--profile", choices=canlink.PROFILES, default="fd", help="wire profile")
+    p.add_argument("--bus", metavar="SPEC", help="bus spec (default: a port of its own)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def print_report(rep: dict, file=sys.stdout) -> None:
+    t, lp = rep["timer"], rep["loop"]
+    print(f"1 kHz real time on this machine: {rep['answer'].upper()}", file=file)
+    print(f"  machine     : {rep['machine']}, load {rep['load_avg_1min']}", file=file)
+    print(f"  scheduling  : {t['scheduling']}", file=file)
+    print(
+        f"  timer       : wake-up late by p50 {t['wakeup_p50_us']} us, p99 {t['wakeup_p99_us']}"
+        f" us, max {t['wakeup_max_us']} us",
+        file=file,
+    )
+    print(
+        f"  robot       : work per cycle p50 {lp['emulator_busy_p50_us']} us, p99 "
+        f"{lp['emulator_busy_p99_us']} us; margin {rep['robot_margin_us']} us of "
+        f"{rep['period_us']:g}",
+        file=file,
+    )
+    print(
+        f"  controller  : command latency p50 {lp['command_latency_p50_us']} us, p99 "
+        f"{lp['command_latency_p99_us']} us (compute p99 {lp['cycle_time_p99_us']} us); "
+        f"margin {rep['controller_margin_us']} us",
+        file=file,
+    )
+    print(
+        f"  run         : {lp['sim_time_s']} s, realtime_factor {lp['realtime_factor']}, "
+        f"deadline misses {rep['deadline_misses']} ({rep['deadline_miss_pct']} %), fell "
+        f"{lp['fell']}; SYNC period p99 {lp['sync_period_p99_us']} us, max "
+        f"{lp['sync_period_max_us']} us",
+        file=file,
+    )
+
+
+def run(args) -> int:
+    from hil.rtcheck import rt_check
+
+    if not 0.5 <= args.seconds <= 600:
+        raise UserError(f"--seconds {args.seconds!r}: accepted 0.5..600 s")
+    if args.bus is not None:
+        import canlink
+
+        canlink.open_bus_check(args.bus)
+    rep = rt_check(args.seconds, profile=args.profile, bus=args.bus)
+    if args.json:
+        print(json.dumps(rep))
+    else:
+        print_report(rep)
+    return 0 if rep["answer"] != "does not hold" else 1
