@@ -161,9 +161,12 @@ class RobotTx(_Tx):
         super().__init__(contract, ROBOT)
         self.last_sync_cycle: int | None = None
         self._sync_spec = contract.groups["sync"][0]
-        self._sync_pack = FramePack(contract, [self._sync_spec.name])
-        self._sensor_pack = FramePack(contract, [s.name for s in contract.groups["sensors"]])
-        self._no_values = np.zeros(self._sync_pack.n_values, dtype=np.int64)
+        # SYNC (message 0) and the sensor frames in one compiled encoder
+        self._pack = FramePack(
+            contract, [self._sync_spec.name, *(s.name for s in contract.groups["sensors"])]
+        )
+        self._sensor_pack = self._pack
+        self._no_values = np.zeros(self._pack.n_values, dtype=np.int64)
         self.sensor_offsets: dict[str, int] = dict(self._sensor_pack.offsets)
         """Where each sensor field starts in the raw-count vector of `sensor_frames`."""
         self.n_sensor_values: int = self._sensor_pack.n_values
@@ -184,8 +187,7 @@ class RobotTx(_Tx):
 
     def warm_up(self) -> None:
         """Compile the encoders now (before a 1 kHz loop starts)."""
-        self._sync_pack.warm_up()
-        self._sensor_pack.warm_up()
+        self._pack.warm_up()
 
     @property
     def saturated(self) -> int:
@@ -202,20 +204,30 @@ class RobotTx(_Tx):
         """SYNC frame opening bus cycle `cycle` (0..2**32-1)."""
         c = _check_cycle(cycle)
         self.last_sync_cycle = c
-        return self._messages(self._sync_pack.encode(c, self._no_values))
+        return self._messages(self._pack.encode(c, self._no_values, 1))
 
     def sensor_frames(self, cycle: int, values: np.ndarray) -> list[can.Message]:
         """Sensor frames scheduled in `cycle`, from one int64 vector of raw counts (fields in
         ARRAY_FIELDS order, each starting at `sensor_offsets[field]`; the fields not scheduled
         in `cycle` are not read). Values outside a signal's range are clipped (`saturated`)."""
+        return self._messages(self._pack.encode(_check_cycle(cycle), self._values(values), ~1))
+
+    def cycle_frames(self, cycle: int, values: np.ndarray) -> list[can.Message]:
+        """SYNC(cycle) and the sensor frames scheduled in it (as ``sync`` then
+        ``sensor_frames``, in one compiled call)."""
         c = _check_cycle(cycle)
+        rows = self._pack.encode(c, self._values(values))
+        self.last_sync_cycle = c
+        return self._messages(rows)
+
+    def _values(self, values: np.ndarray) -> np.ndarray:
         v = np.asarray(values)
         if v.dtype != np.int64 or v.shape != (self.n_sensor_values,):
             raise ValueError(
                 f"values: expected int64 counts of shape ({self.n_sensor_values},), got "
                 f"{v.dtype} {v.shape}"
             )
-        return self._messages(self._sensor_pack.encode(c, v))
+        return v
 
     def sensors(self, pkt: SensorPacket) -> list[can.Message]:
         """Sensor frames of cycle pkt.cycle scheduled by the profile (fields not scheduled in

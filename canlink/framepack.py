@@ -66,13 +66,14 @@ def _crc(buf, length, id_lo, id_hi, table):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def encode_cycle(cycle, values, msgs, sigs, counters, out, which, table):  # pragma: no cover
-    """Payloads of the messages scheduled in `cycle` into `out` rows; `which[i]` = message
-    index of row i. Values outside a signal's raw range are clipped. Returns (rows, clipped)."""
+def encode_cycle(cycle, values, msgs, sigs, counters, out, which, table, mask):  # pragma: no cover
+    """Payloads of the messages scheduled in `cycle` (and in bit mask `mask` of message
+    indices) into `out` rows; `which[i]` = message index of row i. Values outside a signal's raw
+    range are clipped. Returns (rows, clipped)."""
     n = 0
     clipped = 0
     for m in range(msgs.shape[0]):
-        if cycle % msgs[m, _M_PERIOD] != msgs[m, _M_PHASE]:
+        if not (mask >> m) & 1 or cycle % msgs[m, _M_PERIOD] != msgs[m, _M_PHASE]:
             continue
         buf = out[n]
         length = msgs[m, _M_LEN]
@@ -159,10 +160,19 @@ class FramePack:
         self.saturated = 0
         """Raw values clipped to their signal range so far."""
 
-    def encode(self, cycle: int, values: np.ndarray) -> list[tuple[int, bytearray]]:
-        """(frame ID, payload) of every message scheduled in bus cycle `cycle`, in table order."""
+    def encode(self, cycle: int, values: np.ndarray, mask: int = -1) -> list[tuple[int, bytearray]]:
+        """(frame ID, payload) of every message scheduled in bus cycle `cycle`, in table order;
+        `mask`: bit i selects message i of the table (default all)."""
         n, clipped = encode_cycle(
-            cycle, values, self._msgs, self._sigs, self.counters, self._out, self._which, _CRC_TABLE
+            cycle,
+            values,
+            self._msgs,
+            self._sigs,
+            self.counters,
+            self._out,
+            self._which,
+            _CRC_TABLE,
+            mask,
         )
         if clipped:
             self.saturated += clipped
@@ -185,5 +195,6 @@ class FramePack:
             self._out,
             self._which,
             _CRC_TABLE,
+            -1,
         )
         self.counters[:] = saved

@@ -57,6 +57,11 @@ def summarise(emu: dict, truth: dict, ctrl: dict | None, ctrl_trace: dict | None
         "cycle_time_p50_us": None,
         "cycle_time_p99_us": None,
         "deadline_misses": emu["deadline_misses"],
+        **{
+            f"{name}_{q}_us": emu.get(f"{name}_{q}_us")
+            for name in ("emulator_busy", "command_latency")
+            for q in ("p50", "p99", "max")
+        },
         "commands_late": emu.get("commands_late", 0),
         "commands_timed_out": emu.get("commands_timed_out", 0),
         **timing,

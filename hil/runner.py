@@ -7,6 +7,7 @@ progress bar from a shared cycle counter and joins the results by cycle.
 from __future__ import annotations
 
 import json
+import math
 import multiprocessing as mp
 import os
 import shutil
@@ -54,7 +55,7 @@ class RunConfig:
 
 
 def _emulator_main(
-    cfg: dict, out_dir: str, progress, cell, ready, rec=None, inject=None, wire=None
+    cfg: dict, out_dir: str, progress, cell, ready, rec=None, inject=None, wire=None, timing=None
 ) -> None:
     from robot_emu.node import EmulatorConfig, EmulatorNode
 
@@ -97,6 +98,15 @@ def _emulator_main(
         node.on_cycle = inj.cycle_hook(node, node.on_cycle)
     if cell is not None:
         node.on_truth = oracle.writer(cell)
+    if timing is not None:  # the early timing report (runner.warn_if_tight)
+
+        def on_timing(t: dict) -> None:
+            timing[1] = t["emulator_busy_p99_us"] or math.nan
+            timing[2] = t["command_latency_p99_us"] or math.nan
+            timing[3] = node.stats.deadline_misses
+            timing[0] = 1.0
+
+        node.on_timing = on_timing
     ready.set()
 
     def tick(k: int, n: int) -> None:
@@ -313,6 +323,30 @@ def validate(cfg: RunConfig) -> None:
             raise UserError(f"--config [{table}]: {exc}") from None
 
 
+def _stderr(msg: str) -> None:
+    import sys
+
+    print(msg, file=sys.stderr)
+
+
+def tight_timing_warning(
+    cycle_s: float, busy_p99_us: float, latency_p99_us: float, misses: float
+) -> str | None:
+    """A one-line warning when the first second of a real-time run leaves a thin margin
+    (hil.rtcheck.THIN_MARGIN of the period), or None."""
+    from hil.rtcheck import THIN_MARGIN
+
+    period_us = cycle_s * 1e6
+    worst = max(v for v in (busy_p99_us, latency_p99_us, 0.0) if v == v)
+    if misses or worst > (1.0 - THIN_MARGIN) * period_us:
+        return (
+            f"hil run: warning: real time is tight here: in the first second the robot's work "
+            f"p99 is {busy_p99_us:.0f} us and the command latency p99 {latency_p99_us:.0f} us "
+            f"of the {period_us:.0f} us cycle, {int(misses)} deadline misses (hil rt-check)"
+        )
+    return None
+
+
 def run(
     cfg: RunConfig,
     *,
@@ -373,9 +407,10 @@ def run(
     if not ctrl_ready.wait(120):
         ctrl.terminate()
         raise UserError("controller process did not start within 120 s")
+    timing = ctx.Array("d", 4, lock=False) if cfg.realtime else None
     emu = ctx.Process(
         target=_emulator_main,
-        args=(emu_cfg, out_dir, progress, cell, emu_ready, rec, None, cfg.wire_timing),
+        args=(emu_cfg, out_dir, progress, cell, emu_ready, rec, None, cfg.wire_timing, timing),
         daemon=True,
     )
     t0 = time.perf_counter()
@@ -385,9 +420,15 @@ def run(
         from tqdm import tqdm
 
         bar = tqdm(total=n_cycles, unit="cyc", unit_scale=True, desc="hil run", leave=False)
+    warned = False
     try:
         while emu.is_alive():
             emu.join(0.2)
+            if timing is not None and not warned and timing[0]:
+                warned = True
+                msg = tight_timing_warning(contract.cycle_s, timing[1], timing[2], timing[3])
+                if msg:
+                    (bar.write if bar is not None else _stderr)(msg)
             if bar is not None:
                 bar.n = progress.value
                 bar.set_postfix_str(f"sim {progress.value / 1000:.1f} s")

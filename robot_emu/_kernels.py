@@ -87,12 +87,16 @@ def command_targets(
 
 @njit(cache=True)
 def set_targets(q_rad, pos, targets_all):  # pragma: no cover - compiled
-    """World.set_joint_targets: targets_all[pos] = q_rad; True if anything changed."""
-    changed = False
+    """World.set_joint_targets: targets_all[pos] = q_rad; 1 if anything changed, 0 if not,
+    -1 (nothing written) if a value is not finite."""
+    for j in range(pos.size):
+        if not np.isfinite(q_rad[j]):
+            return -1
+    changed = 0
     for j in range(pos.size):
         if targets_all[pos[j]] != q_rad[j]:
             targets_all[pos[j]] = q_rad[j]
-            changed = True
+            changed = 1
     return changed
 
 
@@ -115,16 +119,16 @@ CONTACT_WIDTH = 17
 
 # Derived vector (float64): chest R (9, row-major), IMU angular velocity (3, IMU frame), IMU
 # point velocity (3, world), specific force (3, IMU frame), per foot: frame origin (3) and R (9),
-# A0 (9), foot frame origins in the platform frame (2 x 3), base link inertial frame R (9),
-# CoM (3, world), true FSR forces (8, N), per foot: loaded (sum of sole-normal forces > 0),
+# A0 (9), foot frame origins in the platform frame (2 x 3), CoM (3, world), base link inertial
+# frame R (9), true FSR forces (8, N), per foot: loaded (sum of sole-normal forces > 0),
 # near (a sole point within the contact tolerance), then "a non-foot link touches".
 D_R, D_W, D_V, D_A = 0, 9, 12, 15
 D_FEET = 18  # + 12 per foot: origin (3), R (9)
 D_A0 = D_FEET + 24
 D_FOOT_RAMP = D_A0 + 9
-D_BASE_R = D_FOOT_RAMP + 6
-D_COM = D_BASE_R + 9
-D_FSR = D_COM + 3
+D_COM = D_FOOT_RAMP + 6  # right after the foot positions: one slice for the trace
+D_BASE_R = D_COM + 3
+D_FSR = D_BASE_R + 9
 D_LOADED = D_FSR + 8
 D_NEAR = D_LOADED + 2
 D_OTHER = D_NEAR + 2

@@ -26,6 +26,8 @@ from robot_emu.trace import EmulatorTrace
 from robot_emu.world import SolverConfig, World, WorldConfig
 
 MODES = ("lockstep", "realtime")
+#: Cycles after which ``EmulatorNode.on_timing`` reports the timing so far (1 s at 1 kHz).
+TIMING_AFTER_CYCLES = 1000
 
 
 @dataclass
@@ -156,8 +158,17 @@ class EmulatorNode:
         self.bus_error: str | None = None
         self._missed_in_row = 0
         self._early: canlink.CommandPacket | None = None  # pipelined: next cycle's command
+        self._early_arrived_s = self._arrived_s = math.nan
+        #: per cycle k (perf_counter s): when SYNC(k) went out, the robot's work from there to
+        #: the next sensors ready, and the arrival of the answer to SYNC(k) after it (NaN: none)
+        self._sync_wall: list[float] = []
+        self._busy_s: list[float] = []
+        self._latency_s: list[float] = []
         #: Optional hook ``on_truth(cycle, truth)`` (orchestration only; never on the bus).
         self.on_truth: Callable[[int, object], None] | None = None
+        #: Optional hook ``on_timing(timing)`` called once, after TIMING_AFTER_CYCLES cycles,
+        #: with :meth:`timing` so far (a run can warn early that real time is tight).
+        self.on_timing: Callable[[dict], None] | None = None
         #: Optional hook ``on_cycle(cycle, truth, readings, targets_rad, command_or_None)``
         #: called after each cycle's command is applied (recording taps here; keep it cheap).
         self.on_cycle: Callable[..., None] | None = None
@@ -199,9 +210,11 @@ class EmulatorNode:
         if cmd is None:
             return None
         if cmd.cycle == cycle:
+            self._arrived_s = time.perf_counter()
             return cmd
         if cmd.cycle > cycle:
             self._early = cmd
+            self._early_arrived_s = time.perf_counter()
         else:
             self.stats.commands_late += 1
         return None
@@ -212,6 +225,7 @@ class EmulatorNode:
             return None
         self._early = None
         if early.cycle == cycle:
+            self._arrived_s = self._early_arrived_s
             return early
         self.stats.commands_late += 1
         return None
@@ -287,13 +301,13 @@ class EmulatorNode:
             self._handle(msg, cycle)
 
     def _frames(self, cycle: int, readings) -> list[can.Message]:
-        """Sensor frames of ``cycle`` (the fields its schedule carries)."""
+        """SYNC(``cycle``) and its sensor frames (the fields its schedule carries)."""
         v, (oq, og, oa, of), nq = self._values, self._offsets, len(self._bus_idx)
         v[oq : oq + nq] = readings.encoder_counts[self._bus_idx]
         v[og : og + 3] = readings.gyro_counts
         v[oa : oa + 3] = readings.accel_counts
         v[of : of + 8] = readings.fsr_counts
-        return self.tx.sensor_frames(cycle, v)
+        return self.tx.cycle_frames(cycle, v)
 
     def _status_frames(self, cycle: int) -> list[can.Message]:
         if cycle % self.cfg.status_every:
@@ -360,18 +374,24 @@ class EmulatorNode:
         t0_wall = time.perf_counter()
         readings, frames, truth = self._observe(0)
         tick0 = time.monotonic()
-        sync_wall: list[float] = []
-        self._sync_wall = sync_wall
+        sync_wall, busy, latency = self._sync_wall, self._busy_s, self._latency_s
+        clock = time.perf_counter
         for k in range(n_cycles):
             if self._stop:
                 break
             cmd = None
             if delay and k > 0:  # tick k: the answer to SYNC(k-1)
+                self._arrived_s = math.nan
                 cmd = self._await_command(k - 1, tick0 + k * dt)
-            sync_wall.append(time.perf_counter())
-            self._send(self.tx.sync(k) + frames + self._status_frames(k))
+                latency.append(self._arrived_s - sync_wall[-1])
+            sync_wall.append(clock())
+            self._send(
+                frames + self._status_frames(k) if k % self.cfg.status_every == 0 else frames
+            )
             if not delay:  # strict lockstep: the answer to SYNC(k), applied at once
+                self._arrived_s = math.nan
                 cmd = self._await_command(k, math.inf)
+                latency.append(self._arrived_s - sync_wall[-1])
             servos = self.servos
             if cmd is not None:
                 stats.connected = True
@@ -396,15 +416,35 @@ class EmulatorNode:
             stats.cycles = k + 1
             if k + 1 < n_cycles:
                 readings, frames, truth = self._observe(k + 1)
+            busy.append(clock() - sync_wall[-1])  # the robot's work of this cycle
+            if k == TIMING_AFTER_CYCLES and self.on_timing is not None:
+                self.on_timing(self.timing())
             if progress is not None:
                 progress(k + 1, n_cycles)
         if delay and stats.cycles == n_cycles and n_cycles:
             # Close the last period at its tick: the answer to the last SYNC is due (and counted)
             # like any other, though no step is left to apply it to.
+            self._arrived_s = math.nan
             self._await_command(n_cycles - 1, tick0 + n_cycles * dt)
+            latency.append(self._arrived_s - sync_wall[-1])
         self.wall_time_s = time.perf_counter() - t0_wall
         self._bus_call(self._drain, n_cycles)
         return self.summary()
+
+    def timing(self) -> dict:
+        """The robot's work per cycle (SYNC(k) to the sensors of k+1 ready) and the command
+        latency (SYNC(k) to the answer's arrival), p50/p99/max in us (None before any)."""
+        out = {}
+        for name, xs in (("emulator_busy", self._busy_s), ("command_latency", self._latency_s)):
+            a = np.asarray(xs, dtype=float) * 1e6
+            a = a[np.isfinite(a)]
+            for q, v in zip(
+                ("p50", "p99", "max"),
+                (np.percentile(a, 50), np.percentile(a, 99), a.max()) if a.size else (None,) * 3,
+                strict=True,
+            ):
+                out[f"{name}_{q}_us"] = None if v is None else round(float(v), 1)
+        return out
 
     def summary(self) -> dict:
         """Machine-readable summary of the run so far."""
@@ -430,6 +470,7 @@ class EmulatorNode:
             "commands_clamped": self.servos.clamped,
             "commands_rejected": self.servos.rejected,
             "deadline_misses": s.deadline_misses,
+            **self.timing(),
             "rt_scheduling": s.rt_scheduling,
             "connected": s.connected,
             "fell": s.fell,

@@ -493,10 +493,28 @@ class SensorSuite:
             m = m.inner
         return m
 
-    def _compilable(self) -> bool:
-        if not self.compiled or self.encoders.config.noise_counts > 0:
-            return False  # encoder noise draws per call: the Python model keeps its stream
-        return all(self._stock(n) is not None for n in self._STOCK)
+    def _plan(self):
+        """(gyro, accel, fsr stock models, per-model wrapper chains outermost last) for the
+        compiled path, or None; recomputed only when a model object is replaced."""
+        key = (self.compiled, self.encoders, self.gyro, self.accel, self.fsr)
+        if key != self.__dict__.get("_plan_key"):
+            plan = None
+            stock = {n: self._stock(n) for n in self._STOCK}
+            if (
+                self.compiled
+                and self.encoders.config.noise_counts == 0  # encoder noise draws per call
+                and all(m is not None for m in stock.values())
+            ):
+                chains = []
+                for n in self._STOCK:
+                    m, chain = getattr(self, n), []
+                    while m is not stock[n]:
+                        chain.append(m)
+                        m = m.inner
+                    chains.append(tuple(reversed(chain)))
+                plan = (stock["gyro"], stock["accel"], stock["fsr"], tuple(chains))
+            self._plan_key, self._plan_val = key, plan
+        return self._plan_val
 
     def sample(
         self,
@@ -507,7 +525,8 @@ class SensorSuite:
         fsr_true_n,
         dt_s: float,
     ) -> SensorReadings:
-        if not self._compilable():
+        plan = self._plan()
+        if plan is None:
             return SensorReadings(
                 t_s,
                 self.encoders.sample(q_bus_rad, dt_s),
@@ -516,7 +535,7 @@ class SensorSuite:
                 self.fsr.sample(fsr_true_n, dt_s),
                 self,
             )
-        g, a, f = self._stock("gyro"), self._stock("accel"), self._stock("fsr")
+        g, a, f, chains = plan
         x = self._inputs
         x[0:3] = omega_imu_radps
         x[3:6] = specific_force_imu_mps2
@@ -527,7 +546,7 @@ class SensorSuite:
             x[0:3],
             x[3:6],
             x[6:14],
-            self._params(dt_s),
+            self._par if self._par_dt == dt_s else self._params(dt_s),
             g._bias,
             g._scale,
             g._y,
@@ -544,13 +563,7 @@ class SensorSuite:
             out[_k.O_ACCEL : _k.O_FSR],
             out[_k.O_FSR :],
         ]
-        for i, name in enumerate(self._STOCK):
-            m = getattr(self, name)
-            if type(m) is not self._STOCK[name]:  # wrappers, outermost last
-                chain = []
-                while type(m) is not self._STOCK[name]:
-                    chain.append(m)
-                    m = m.inner
-                for w in reversed(chain):
-                    counts[i] = w.apply(counts[i])
+        for i, chain in enumerate(chains):
+            for w in chain:  # fault wrappers, innermost first
+                counts[i] = w.apply(counts[i])
         return SensorReadings(t_s, *counts, self)

@@ -55,13 +55,13 @@ class EmulatorTrace:
 
     def begin(self, cycle: int, truth) -> None:
         """Truth half of the row of ``cycle`` (reads the GroundTruth fields it needs)."""
-        feet = truth.foot_pos_ramp_m.tolist()  # (2, 3) platform frame
+        tv = getattr(truth, "trace_values", None)  # feet (platform frame) and CoM (world)
+        v = tv() if tv is not None else [*np.ravel(truth.foot_pos_ramp_m), *truth.com_world_m]
         if self._foot0 is None:
-            self._foot0 = feet
-        slip2 = 0.0
-        for (x, y, _), (x0, y0, _) in zip(feet, self._foot0, strict=True):
-            dx, dy = x - x0, y - y0
-            slip2 = max(slip2, dx * dx + dy * dy)
+            self._foot0 = v[:6]
+        f0 = self._foot0
+        dx, dy, ex, ey = v[0] - f0[0], v[1] - f0[1], v[3] - f0[3], v[4] - f0[4]
+        slip2 = max(dx * dx + dy * dy, ex * ex + ey * ey)
         margin = _NAN
         fell = False
         if cycle % self.contact_every == 0:
@@ -71,7 +71,7 @@ class EmulatorTrace:
             self._centre = tuple(corners.mean(axis=0).tolist()) if len(corners) else (_NAN, _NAN)
             margin = truth.stability_margin_m
             fell = bool(truth.fell)
-        com = truth.com_world_m.tolist()
+        com = v[6:9]
         self._head = (
             cycle,
             truth.t_s,

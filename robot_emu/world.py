@@ -310,6 +310,11 @@ class GroundTruth:
     def fsr_true_n(self) -> np.ndarray:
         return self._d[_k.D_FSR : _k.D_FSR + 8].copy()
 
+    def trace_values(self) -> list[float]:
+        """[R foot x, y, z, L foot x, y, z (platform frame), CoM x, y, z (world)] in m: what
+        robot_emu.trace reads every cycle, in one list."""
+        return self._d[_k.D_FOOT_RAMP : _k.D_FOOT_RAMP + 9].tolist()
+
     @_lazy
     def foot_pos_m(self) -> np.ndarray:
         """(2, 3) R, L foot frame origins, world frame."""
@@ -987,9 +992,9 @@ class World:
         q = np.asarray(q_rad, dtype=float)
         if q.shape != (hoap3.N_BUS,):
             raise ValueError(f"q_rad: expected shape ({hoap3.N_BUS},), got {q.shape}")
-        if not np.isfinite(q).all():
-            raise ValueError("q_rad: all values must be finite (rad)")
         if over_steps > 1:  # step() sets the points of the ramp
+            if not np.isfinite(q).all():
+                raise ValueError("q_rad: all values must be finite (rad)")
             start = self._targets_all[self._bus_pos_in_movable].copy()
             self._ramp_targets = [start, q - start, int(over_steps), 0]
         else:
@@ -997,8 +1002,10 @@ class World:
             self._set_bus_targets(q)
 
     def _set_bus_targets(self, q: np.ndarray) -> None:
-        # unchanged targets: no motor update needed
-        if _k.set_targets(q, self._bus_pos_in_movable, self._targets_all):
+        changed = _k.set_targets(q, self._bus_pos_in_movable, self._targets_all)
+        if changed < 0:
+            raise ValueError("q_rad: all values must be finite (rad)")
+        if changed:  # unchanged targets: no motor update needed
             self._targets_list = None
             self._targets_dirty = True
 

@@ -269,6 +269,10 @@ def config_from_args(args) -> object:
     return RunConfig(**base, law=law, world=world)
 
 
+def _r(v) -> str:
+    return "-" if v is None else f"{v:.0f}" if isinstance(v, float) else str(v)
+
+
 def print_table(out: dict, file=sys.stdout) -> None:
     rows = [
         ("controller", out["controller"]),
@@ -283,8 +287,27 @@ def print_table(out: dict, file=sys.stdout) -> None:
             "slope error RMS / max [deg]",
             f"{out['slope_error_rms_deg']} / {out['slope_error_max_deg']}",
         ),
-        ("cycle time p50 / p99 [us]", f"{out['cycle_time_p50_us']} / {out['cycle_time_p99_us']}"),
-        ("deadline misses", out["deadline_misses"]),
+        (
+            "cycle time p50 / p99 [us]",
+            f"{_r(out['cycle_time_p50_us'])} / {_r(out['cycle_time_p99_us'])}",
+        ),
+        (
+            "robot work p50 / p99 [us]",
+            f"{_r(out.get('emulator_busy_p50_us'))} / {_r(out.get('emulator_busy_p99_us'))}",
+        ),
+        (
+            "command latency p50 / p99 [us]",
+            f"{_r(out.get('command_latency_p50_us'))} / {_r(out.get('command_latency_p99_us'))}",
+        ),
+        (
+            "SYNC period p50 / p99 / max [us]",
+            f"{_r(out.get('sync_period_p50_us'))} / {_r(out.get('sync_period_p99_us'))} / "
+            f"{_r(out.get('sync_period_max_us'))}",
+        ),
+        (
+            "deadline misses / late commands",
+            f"{out['deadline_misses']} / {out.get('commands_late', 0)}",
+        ),
         ("frames lost / rejected", f"{out['frames_lost']} / {out['frames_rejected']}"),
         ("bus load [%]", out["bus_load_pct"]),
         ("foot slip max [mm]", out["foot_slip_max_mm"]),
