@@ -291,6 +291,24 @@ class Accelerometer:
         return np.asarray(counts, dtype=float) * self.config.mps2_per_count
 
 
+def fsr_positions_m(config: FsrConfig, side: str) -> np.ndarray:
+    """(4, 3) FSR positions of foot ``side`` ("R" or "L") in its foot frame (m): front-outer,
+    front-inner, rear-outer, rear-inner, on the sole (x = 0). Foot frame: x = sole normal,
+    y = lateral (world -y at q = 0), z = forward; its origin is 0.014 m forward of the ankle
+    and 0.005 m outward."""
+    if side not in ("R", "L"):
+        raise ValueError(f"side {side!r}: accepted 'R' or 'L'")
+    front, rear = config.front_from_ankle_m - 0.014, config.rear_from_ankle_m - 0.014
+    inner_edge, outer_edge = 0.0315, 0.0415  # ankle to sole edges
+    out_y = outer_edge - 0.005 - config.edge_inset_m  # right foot outer = foot +y
+    in_y = -(inner_edge + 0.005 - config.edge_inset_m)
+    if side == "L":
+        out_y, in_y = -out_y, -in_y
+    return np.array(
+        [[0.0, out_y, front], [0.0, in_y, front], [0.0, out_y, rear], [0.0, in_y, rear]]
+    )
+
+
 class FootForceSensors:
     """8 FSRs: R foot (front-outer, front-inner, rear-outer, rear-inner), then L foot likewise.
 
@@ -301,23 +319,16 @@ class FootForceSensors:
 
     def __init__(self, config: FsrConfig, rng: np.random.Generator) -> None:
         self.config, self.rng = config, rng
-        # Foot frame: x = sole normal, y = lateral (world -y at q = 0), z = forward. The foot
-        # frame origin is 0.014 m forward of the ankle.
-        self.front_m = config.front_from_ankle_m - 0.014
-        self.rear_m = config.rear_from_ankle_m - 0.014
-        inner_edge, outer_edge = 0.0315, 0.0415  # ankle to sole edges; foot origin 5 mm out
-        # lateral coordinate (foot y) of outer/inner rows; right foot outer = world -y = foot +y
-        out_r = outer_edge - 0.005 - config.edge_inset_m
-        in_r = -(inner_edge + 0.005 - config.edge_inset_m)
-        self.lateral_m = {"R": (out_r, in_r), "L": (-out_r, -in_r)}  # (outer, inner)
+        self._pos = {side: fsr_positions_m(config, side) for side in ("R", "L")}
+        self.front_m, self.rear_m = float(self._pos["R"][0, 2]), float(self._pos["R"][2, 2])
+        self.lateral_m = {  # (outer, inner) foot-frame y of each foot
+            side: (float(p[0, 1]), float(p[1, 1])) for side, p in self._pos.items()
+        }
         self._noise = _NormalStream(rng, 8)
 
     def positions_m(self, side: str) -> np.ndarray:
-        """(4, 3) sensor positions of foot ``side`` ("R" or "L") in its foot frame (m), in
-        sensor order: front-outer, front-inner, rear-outer, rear-inner (on the sole, x = 0)."""
-        out_y, in_y = self.lateral_m[side]
-        f, r = self.front_m, self.rear_m
-        return np.array([[0.0, out_y, f], [0.0, in_y, f], [0.0, out_y, r], [0.0, in_y, r]])
+        """(4, 3) sensor positions of foot ``side`` in its foot frame (fsr_positions_m)."""
+        return self._pos[side].copy()
 
     def distribute(self, side: str, points_foot_m, normal_n) -> list[float]:
         """Linear (bilinear, not clamped) split of contact normal forces onto the 4 sensors of
