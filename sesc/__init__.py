@@ -21,6 +21,7 @@ from sesc.errors import IdentificationError, SescError, SescInputError, UrdfErro
 from sesc.identify import Identification, identify
 from sesc.model import Data, Sesc
 from sesc.plot import plot_chain, plot_workspace
+from sesc.sescfile import fixed_joints_tree, load_identified, read_identified, write_identified
 from sesc.tree import KinematicTree
 from sesc.workspace import Workspace, com_workspace
 
@@ -39,10 +40,14 @@ __all__ = [
     "com_and_jacobian_batch",
     "com_jacobian",
     "com_workspace",
+    "fixed_joints_tree",
     "forward_kinematics",
     "frame_jacobian",
     "frame_placement",
     "identify",
+    "load_identified",
     "plot_chain",
     "plot_workspace",
+    "read_identified",
+    "write_identified",
 ]

@@ -38,9 +38,10 @@ class Identification:
     `r` (nb, 3) identified SESC vectors at q = 0 (m, body frames, minimum-norm), `mu` (nb,)
     identified mass fractions of prismatic bodies (NaN elsewhere), `rank` of the regressor,
     `generic_rank` (its rank for generic postures: the number of identifiable combinations),
-    `n_unknowns`, `condition_number` (of the identifiable part), `residual_rms_m` (fit residual
-    per equation), `n_postures`, and `model`: a Sesc with the identified parameters and the
-    original geometry (same com / com_jacobian / frame API; total_mass is NaN: not identifiable).
+    `n_unknowns`, `condition_number` (of the part used), `residual_rms_m` (fit residual
+    per equation), `n_postures`, `model`: a Sesc with the identified parameters and the
+    original geometry (same com / com_jacobian / frame API; total_mass is NaN: not identifiable),
+    and `rank_used` (the singular directions kept by ``rcond``).
     """
 
     r: np.ndarray
@@ -52,6 +53,8 @@ class Identification:
     residual_rms_m: float
     n_postures: int
     model: Sesc
+    #: Singular directions of the regressor the solution used (== rank unless ``rcond`` cut).
+    rank_used: int = -1
 
 
 def _prismatic_bodies(model: Sesc) -> list[int]:
@@ -146,6 +149,8 @@ def identify(
     projections_xy_m: np.ndarray,
     *,
     origin_xy_m: np.ndarray | None = None,
+    prior: Sesc | None = None,
+    rcond: float | None = None,
 ) -> Identification:
     """Identify the SESC vectors from m postures (eq. 13-15).
 
@@ -154,6 +159,12 @@ def identify(
     horizontal CoM projection in the gravity frame; origin_xy_m (2,) or (m, 2) the horizontal
     position of the root origin in that frame (default 0). Only the geometry of the model is
     used. Raises IdentificationError for too few postures, no base tilt, or degenerate postures.
+
+    Eq. 15's pseudo-inverse, optionally regularised: ``rcond`` drops the singular directions of
+    the regressor below ``rcond`` times the largest (directions the postures barely excite,
+    where noise would be amplified), and ``prior`` (a Sesc of the same tree, e.g. the URDF's)
+    makes the solution the minimum-norm correction of its parameters, so what the postures do
+    not determine keeps the prior's values instead of 0.
     """
     model = model_or_tree if isinstance(model_or_tree, Sesc) else Sesc(model_or_tree)
     q, rots, rhs = _check_inputs(model, q_postures, base_rotations, projections_xy_m, origin_xy_m)
@@ -177,13 +188,25 @@ def identify(
             "varied base tilt"
         )
     a = regressor(model, q, rots)
-    x, _, rank, s = np.linalg.lstsq(a, rhs.reshape(-1), rcond=None)
+    x0 = np.zeros(a.shape[1])
+    if prior is not None:
+        if prior.nb != model.nb or prior.body_names != model.body_names:
+            raise IdentificationError("prior: not a SESC of the same tree (bodies differ)")
+        x0[: 3 * model.nb] = np.asarray(prior.r, dtype=float).reshape(-1)
+        for c, k in enumerate(_prismatic_bodies(model)):
+            x0[3 * model.nb + c] = prior.mass_fraction[k]
+    if rcond is not None and not (math.isfinite(rcond) and 0.0 <= rcond < 1.0):
+        raise IdentificationError(f"rcond {rcond!r}: accepted 0 <= rcond < 1")
+    b = rhs.reshape(-1) - a @ x0
+    dx, _, _, s = np.linalg.lstsq(a, b, rcond=rcond)
+    x = x0 + dx
     rank = _rank(s, a.shape)
     if rank < g_rank:
         raise IdentificationError(
             f"degenerate postures: regressor rank {rank} < {g_rank} identifiable combinations; "
             f"vary the joints and the base tilt more ({advice})"
         )
+    used = rank if rcond is None else min(rank, int(np.sum(s > rcond * s[0])))
     residual = a @ x - rhs.reshape(-1)
     r = x[: 3 * model.nb].reshape(model.nb, 3)
     mu = np.full(model.nb, np.nan)
@@ -196,8 +219,9 @@ def identify(
         rank=rank,
         generic_rank=g_rank,
         n_unknowns=n_unknowns,
-        condition_number=float(s[0] / s[rank - 1]),
+        condition_number=float(s[0] / s[used - 1]),
         residual_rms_m=float(np.sqrt(np.mean(residual**2))),
         n_postures=m,
         model=identified,
+        rank_used=used,
     )
