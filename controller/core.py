@@ -48,6 +48,9 @@ class CoreConfig:
     #: IMU position in the IMU frame's link (m); HOAP-3 [EST] value, see docs/hoap3.md.
     imu_offset_m: tuple[float, float, float] = (-0.035, 0.0, 0.09)
     dt_s: float = 0.001
+    #: An identified SESC file (`hil identify`, sesc.load_identified): its r vectors replace
+    #: the URDF's masses; the URDF still gives the geometry. None: the URDF's SESC.
+    sesc_path: str | None = None
     #: The robot's posture at start (rad, by joint name): joints not on the bus stay there; the
     #: first command of bus joints continues from it if the encoders agree within
     #: ``start_tolerance_deg`` (else from the measured posture).
@@ -132,12 +135,22 @@ class ControllerCore:
         if config.variant == "sesc-oracle" and slope_source is None:
             raise ValueError("controller 'sesc-oracle' needs a ground-truth slope source")
         self.cfg = config
-        tree = sesc.KinematicTree.from_urdf(config.urdf_path, root=config.root_frame)
-        self.model = sesc.Sesc(tree)
+        if config.sesc_path is None:
+            tree = sesc.KinematicTree.from_urdf(config.urdf_path, root=config.root_frame)
+            self.model = sesc.Sesc(tree)
+        else:
+            self.model = sesc.load_identified(config.sesc_path, config.urdf_path)
+            tree = self.model.tree
+            if self.model.root != config.root_frame:
+                raise ValueError(
+                    f"SESC file {config.sesc_path!r}: rooted at {self.model.root!r}; the "
+                    f"controller needs {config.root_frame!r}"
+                )
         names = list(self.model.joint_names)
         missing = [j for j in config.bus_joints if j not in names]
         if missing:
-            raise ValueError(f"bus joints {missing} are not joints of {config.urdf_path}")
+            where = config.urdf_path if config.sesc_path is None else config.sesc_path
+            raise ValueError(f"bus joints {missing} are not movable joints of {where}")
         self.bus_idx = np.array([names.index(j) for j in config.bus_joints], dtype=np.intp)
         self.data = self.model.create_data()
         q0 = np.zeros(self.model.nq)

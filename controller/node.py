@@ -50,6 +50,8 @@ class ControllerConfig:
     #: estimator converges, then start the law from there. 0 = off (a start on a level, still
     #: ramp needs none); the soak uses it for a controller restarted mid-run on a tilted ramp.
     warmup_s: float = 0.0
+    #: An identified SESC file (`hil identify`) in place of the URDF's SESC (CoreConfig).
+    sesc_path: str | None = None
 
 
 @dataclass
@@ -130,6 +132,7 @@ class ControllerNode:
                 law=law,
                 fixed_posture_rad=tuple(sorted(config.fixed_posture_rad.items())),
                 dt_s=self.contract.cycle_s,
+                sesc_path=config.sesc_path,
             ),
             slope_source=slope_source,
         )

@@ -52,6 +52,8 @@ class RunConfig:
     strict_lockstep: bool = False
     #: Kept for old configurations: the pipelined timing is now the default (no effect).
     pipeline: bool = False
+    #: An identified SESC file (`hil identify`) for the controller in place of the URDF's.
+    sesc: str | None = None
 
 
 def _emulator_main(
@@ -224,6 +226,8 @@ def node_configs(cfg, *, realtime: bool = False, gui: bool = False) -> tuple[dic
         "fixed_posture_rad": dict(DEFAULT_POSTURE_RAD),
         "law": dict(cfg.law) if cfg.law else None,
     }
+    if getattr(cfg, "sesc", None) is not None:
+        ctrl_cfg["sesc_path"] = cfg.sesc
     if cfg.secoc_key is not None:  # SecOC
         emu_cfg["secoc_key"] = ctrl_cfg["secoc_key"] = cfg.secoc_key
     return emu_cfg, ctrl_cfg
@@ -265,6 +269,25 @@ def check_wire_timing(wire: dict, realtime: bool = False) -> None:
             raise UserError(f"wire timing {key} {v!r}: accepted {lo:g}..{hi:g}")
 
 
+def check_sesc_file(path: str) -> None:
+    """One-line UserError unless ``path`` is an identified SESC the controller can use."""
+    import sesc
+    from robot_emu import HOAP3_URDF
+
+    try:
+        model = sesc.load_identified(path, HOAP3_URDF)
+    except ValueError as exc:
+        raise UserError(f"--sesc: {exc}") from None
+    if model.root != "R_FOOT":
+        raise UserError(f"--sesc {path!r}: rooted at {model.root!r}; the controller needs R_FOOT")
+    held = [j for j in canlink.load_contract(profile="fd").bus_joints if j not in model.joint_names]
+    if held:
+        raise UserError(
+            f"--sesc {path!r}: identified with {len(held)} bus joints held ({held[0]}, ...); "
+            "the controller moves them (identify with --joints all)"
+        )
+
+
 def validate(cfg: RunConfig) -> None:
     """Check everything the children would choke on, before any process starts."""
     import dataclasses
@@ -295,6 +318,8 @@ def validate(cfg: RunConfig) -> None:
         )
     if getattr(cfg, "strict_lockstep", False) and getattr(cfg, "pipeline", False):
         raise UserError("--strict-lockstep and --pipeline: give one of them")
+    if cfg.sesc is not None:
+        check_sesc_file(cfg.sesc)
     if cfg.secoc_key is not None:  # SecOC
         from canlink.secoc import SecOCError, parse_key
 
@@ -474,6 +499,7 @@ def run(
         "controller": (ctrl_sum or {}).get("rt_scheduling"),
     }
     out["controller"] = cfg.controller
+    out["sesc"] = cfg.sesc
     out["ramp"] = cfg.ramp
     out["ramp_spec"] = emu_cfg["ramp"]
     out["seed"] = cfg.seed

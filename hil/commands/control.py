@@ -11,6 +11,7 @@ EXAMPLES = """examples:
   hil control                              # default bus, sesc-kf, until the robot goes quiet
   hil control --bus socketcan:vcan0 --controller sesc-flat
   hil control --realtime --json            # SCHED_FIFO and CPU pinning when permitted
+  hil control --sesc ident.json            # the SESC found by `hil identify`
 
 Pair it with `hil emulate` (or a real robot) on the same bus.
 """
@@ -39,6 +40,11 @@ def register(sub) -> None:
         default=None,
         metavar="FILE",
         help="robot model (default: the project's HOAP-3 URDF)",
+    )
+    p.add_argument(
+        "--sesc",
+        metavar="FILE",
+        help="identified SESC (JSON from `hil identify`) in place of the URDF's",
     )
     p.add_argument("--realtime", action="store_true", help="request real-time scheduling")
     p.add_argument(
@@ -71,6 +77,7 @@ def run(args) -> int:
             idle_timeout_s=args.idle_timeout,
             fixed_posture_rad=dict(DEFAULT_POSTURE_RAD),
             secoc_key=secoc_key_from_args(args),  # SecOC
+            sesc_path=args.sesc,
         )
     )
     try:

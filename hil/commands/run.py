@@ -22,6 +22,7 @@ EXAMPLES = """examples:
   hil run --strict-lockstep --duration 60   # zero-delay lockstep (no actuation delay)
   hil run --profile classic                 # classic CAN, 6 roll joints, roll-only ramp +-15 deg
   hil run --live 8765 --realtime --duration 120   # watch it live in Foxglove/Lichtblick
+  hil run --config err.toml --sesc ident.json --controller sesc-oracle   # identified SESC
 
 exit status: 0 if the robot stayed up, 1 if it fell, 2 on bad input.
 """
@@ -80,6 +81,11 @@ def register(sub) -> None:
         "--config",
         metavar="FILE",
         help="TOML file with [run], [law] and [world] tables; flags given override it",
+    )
+    p.add_argument(
+        "--sesc",
+        metavar="FILE",
+        help="identified SESC (JSON from `hil identify`) for the controller in place of the URDF's",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     from hil.commands.soak import add_secoc_arg  # SecOC
@@ -266,6 +272,8 @@ def config_from_args(args) -> object:
     base["strict_lockstep"] = bool(
         getattr(args, "strict_lockstep", False) or base.get("strict_lockstep", False)
     )
+    if getattr(args, "sesc", None):
+        base["sesc"] = args.sesc
     return RunConfig(**base, law=law, world=world)
 
 
@@ -276,6 +284,7 @@ def _r(v) -> str:
 def print_table(out: dict, file=sys.stdout) -> None:
     rows = [
         ("controller", out["controller"]),
+        ("SESC", out.get("sesc") or "URDF"),
         ("ramp", out.get("ramp_spec") or out["ramp"]),
         ("fell", out["fell"]),
         ("sim time [s]", out["sim_time_s"]),
