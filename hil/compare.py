@@ -18,6 +18,15 @@ import numpy as np
 from hil.runner import RunConfig, run
 
 CONTROLLERS = ("sesc-kf", "sesc-oracle", "sesc-flat", "none")
+#: Controllers whose law uses the SESC model (`--sesc FILE` adds a row for each).
+SESC_CONTROLLERS = ("sesc-kf", "sesc-oracle", "sesc-flat")
+
+
+def sesc_row_name(controller: str, sesc_file: str) -> str:
+    """Row name of ``controller`` run with an identified SESC file."""
+    return f"{controller} + {os.path.basename(sesc_file)}"
+
+
 METRICS = (
     ("fell", "fell", ""),
     ("com_error_rms_mm", "CoM error RMS", "mm"),
@@ -140,7 +149,9 @@ def markdown(moving: dict[str, dict], limits: dict[str, dict], base: RunConfig, 
     lines = [
         f"## {PROFILE_TITLES.get(base.profile, base.profile)}",
         "",
-        f"Produced by `{cmd}` (seed {base.seed}, profile {base.profile}, {mode}).",
+        f"Produced by `{cmd}` (seed {base.seed}, profile {base.profile}, {mode}"
+        + (f", [world] {base.world}" if base.world else "")
+        + ").",
         "",
         f"### Moving ramp {ramp}, {base.duration_s:g} s",
         "",

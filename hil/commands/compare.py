@@ -17,6 +17,7 @@ EXAMPLES = """examples:
 
 Each profile has its own section of the results page (--out): a run replaces that section and
 keeps the rest of the page.
+  hil compare --config err.toml --sesc ident.json --controllers sesc-oracle --no-static
 
 The static-slope search raises the ramp smoothly (<= 4 deg/s mean) on one axis, holds it 3 s,
 and bisects the largest slope the robot survives: roll (symmetric) and both signs of pitch (on
@@ -101,6 +102,17 @@ def register(sub) -> None:
         metavar="FILE",
         help="PNG image (default docs/results.png; classic: docs/results_classic.png)",
     )
+    p.add_argument(
+        "--sesc",
+        metavar="FILE",
+        help="an identified SESC (`hil identify`): one more moving-ramp row for each SESC "
+        "controller in --controllers, with this SESC in place of the URDF's",
+    )
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        help="TOML with [law] and [world] tables (e.g. the robot's model error), as `hil run`",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -128,6 +140,16 @@ def run(args) -> int:
     plot_path = args.plot or (
         "docs/results.png" if args.profile == "fd" else f"docs/results_{args.profile}.png"
     )
+    law: dict = {}
+    world: dict = {}
+    if args.config:
+        from hil.commands.run import _load_config
+
+        data = _load_config(args.config)
+        unknown = set(data) - {"law", "world"}
+        if unknown:
+            raise UserError(f"--config: unknown tables {sorted(unknown)}; accepted are law, world")
+        law, world = dict(data.get("law", {})), dict(data.get("world", {}))
     base = RunConfig(
         duration_s=args.duration,
         ramp=args.ramp,
@@ -135,10 +157,23 @@ def run(args) -> int:
         bus=args.bus,
         profile=args.profile,
         strict_lockstep=args.strict_lockstep,
+        law=law,
+        world=world,
     )
     from hil.commands.run import warn_pitch
 
     warn_pitch("compare", base)
+    sesc_rows: list[str] = []
+    if args.sesc:
+        from hil.runner import validate
+
+        validate(RunConfig(**{**base.__dict__, "sesc": args.sesc}))
+        sesc_rows = [c for c in names if c in compare.SESC_CONTROLLERS]
+        if not sesc_rows:
+            raise UserError(
+                f"--sesc: none of --controllers {args.controllers!r} uses a SESC model; "
+                f"accepted are {', '.join(compare.SESC_CONTROLLERS)}"
+            )
     static_names = names
     if args.static_controllers:
         static_names = [c.strip() for c in args.static_controllers.split(",") if c.strip()]
@@ -169,11 +204,14 @@ def run(args) -> int:
                 f"--out/--plot: cannot write ({exc.strerror}: {exc.filename})"
             ) from None
 
-    bar = tqdm(names, desc="moving ramp", disable=args.json, leave=False)
-    for c in bar:
-        bar.set_postfix_str(c)
-        out = run_one(RunConfig(**{**base.__dict__, "controller": c}), show_progress=False)
-        moving[c] = {k: v for k, v in out.items() if k != "config"}
+    jobs = [(c, c, None) for c in names]
+    jobs += [(compare.sesc_row_name(c, args.sesc), c, args.sesc) for c in sesc_rows]
+    bar = tqdm(jobs, desc="moving ramp", disable=args.json, leave=False)
+    for row, c, sesc_file in bar:
+        bar.set_postfix_str(row)
+        cfg = RunConfig(**{**base.__dict__, "controller": c, "sesc": sesc_file})
+        out = run_one(cfg, show_progress=False)
+        moving[row] = {k: v for k, v in out.items() if k != "config"}
         save()
     if not args.no_static:
         # Roll is symmetric (the robot is mirror-symmetric); pitch is not (ankle 40 mm from the
