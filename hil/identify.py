@@ -81,7 +81,9 @@ class IdentifyConfig:
     #: External only: the first K postures stand on level ground (accelerometer offset).
     level_postures: int | None = None
     world: dict = field(default_factory=dict)
-    pipeline: bool = False
+    #: Strict lockstep (commands act in the cycle they answer); default: the pipelined timing
+    #: of `hil run` (commands act one cycle later).
+    strict_lockstep: bool = False
     lockstep_timeout_s: float = 1.0
     out: str = "sesc_identified.json"
     plot: str | None = None
@@ -694,7 +696,7 @@ def validate(cfg: IdentifyConfig) -> None:
     bad = sorted(set(cfg.world) - set(MODEL_ERROR_KEYS) - _solver_keys())
     if bad:
         raise UserError(f"--config [world]: unknown keys {bad}")
-    validate_run(RunConfig(bus=cfg.bus, world=dict(cfg.world), pipeline=cfg.pipeline))
+    validate_run(RunConfig(bus=cfg.bus, world=dict(cfg.world), strict_lockstep=cfg.strict_lockstep))
     for path in (cfg.out, cfg.plot or _plot_path(cfg.out)):
         folder = os.path.dirname(os.path.abspath(path))
         if not os.path.isdir(folder) or not os.access(folder, os.W_OK):
@@ -789,7 +791,7 @@ def run(cfg: IdentifyConfig, *, show_progress: bool = True) -> dict:
                 bus=cfg.bus,
                 world=dict(cfg.world),
                 lockstep_timeout_s=cfg.lockstep_timeout_s,
-                pipeline=cfg.pipeline,
+                strict_lockstep=cfg.strict_lockstep,
             )
             emu_cfg, _ = node_configs(run_cfg)
             ready = ctx.Event()

@@ -23,7 +23,7 @@ GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
 ERROR = {"mass_error": 0.10, "com_error_m": 0.005}
 #: The short version: the 8 arm joints (9 bodies, 19 identifiable combinations), legs held.
 SHORT = ["--joints", "arms", "--postures", "14", "--tilt-deg", "6", "--move", "0.4",
-         "--settle", "0.5", "--measure", "0.25", "--tilt-change", "1.5", "--pipeline"]  # fmt: skip
+         "--settle", "0.5", "--measure", "0.25", "--tilt-change", "1.5"]  # fmt: skip
 
 
 def bus_spec(offset: int) -> str:

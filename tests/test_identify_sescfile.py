@@ -134,17 +134,14 @@ def test_cli_refuses_a_bad_sesc_file_in_one_line(tmp_path, capsys):
     assert len(err) == 1 and "cannot read" in err[0]
 
 
-def test_hil_compare_keeps_the_identification_section(tmp_path):
+def test_hil_compare_row_for_an_identified_sesc_keeps_the_identification_section():
     from hil import compare
     from hil.runner import RunConfig
 
-    page = tmp_path / "results.md"
-    assert compare.kept_tail(str(page)) == ""
-    section = f"{compare.KEEP_MARKER}\n\n## Identification\n\nfigures\n"
-    page.write_text("# old table\n\n" + section)
+    page = "# Results\n\n## Identification (hil identify)\n\nfigures\n"
     row = compare.sesc_row_name("sesc-oracle", "/x/ident.json")
     moving = {"sesc-oracle": {"fell": False}, row: {"fell": False}}
-    text = compare.markdown(moving, {}, RunConfig(world={"mass_error": 0.1}), "hil compare")
-    new = text + compare.kept_tail(str(page))
-    assert "old table" not in new and new.endswith(section)
+    base = RunConfig(world={"mass_error": 0.1})
+    new = compare.update_page(page, "fd", compare.markdown(moving, {}, base, "hil compare"))
+    assert "## Identification (hil identify)\n\nfigures" in new
     assert "`sesc-oracle + ident.json`" in new and "mass_error" in new

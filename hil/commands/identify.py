@@ -68,7 +68,7 @@ def register(sub) -> None:
         "--config",
         metavar="FILE",
         help="TOML: [world] (mass_error, com_error_m, solver keys) for the emulated "
-        "robot; [run] seed, bus, pipeline, lockstep_timeout_s",
+        "robot; [run] seed, bus, strict_lockstep, lockstep_timeout_s",
     )
     p.add_argument(
         "--joints",
@@ -138,7 +138,9 @@ def register(sub) -> None:
         "accelerometer there (default: the level group; 0 with --external)",
     )
     p.add_argument(
-        "--pipeline", action="store_true", help="pipelined lockstep (commands act one cycle later)"
+        "--strict-lockstep",
+        action="store_true",
+        help="strict lockstep (commands act in the cycle they answer; default: pipelined)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
@@ -160,8 +162,8 @@ def config_from_args(args):
             )
         run_table = dict(data.get("run", {}))
         world = dict(data.get("world", {}))
-        allowed = {"seed", "bus", "pipeline", "lockstep_timeout_s"}
-        ignored = {"duration_s", "ramp", "controller", "profile", "realtime", "gui"}
+        allowed = {"seed", "bus", "strict_lockstep", "lockstep_timeout_s"}
+        ignored = {"duration_s", "ramp", "controller", "profile", "realtime", "gui", "pipeline"}
         bad = sorted(set(run_table) - allowed - ignored)
         if bad:
             raise UserError(
@@ -186,7 +188,7 @@ def config_from_args(args):
         tilt_change_s=args.tilt_change,
         level_postures=args.level_postures,
         world=world,
-        pipeline=bool(args.pipeline or run_table.get("pipeline", False)),
+        strict_lockstep=bool(args.strict_lockstep or run_table.get("strict_lockstep", False)),
         lockstep_timeout_s=float(run_table.get("lockstep_timeout_s", 1.0)),
         out=args.out,
         plot=args.plot,
