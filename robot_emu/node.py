@@ -21,7 +21,7 @@ import canlink
 from canlink.rt import frozen_gc, node_cpu, request_realtime
 from robot_emu import hoap3
 from robot_emu.actuators import ServoBank, ServoConfig
-from robot_emu.ramp import DEFAULT_RAMP, parse_ramp
+from robot_emu.ramp import parse_ramp, resolve_ramp_spec
 from robot_emu.trace import EmulatorTrace
 from robot_emu.world import SolverConfig, World, WorldConfig
 
@@ -107,9 +107,7 @@ class EmulatorNode:
         self.cfg = config
         self.contract = canlink.load_contract(profile=config.profile)
         canlink.check_bus_load(canlink.bus_load(self.contract))
-        ramp = (
-            DEFAULT_RAMP if config.ramp == "default" else parse_ramp(config.ramp, seed=config.seed)
-        )
+        ramp = parse_ramp(resolve_ramp_spec(config.ramp, config.profile), seed=config.seed)
         overrides = dict(config.world_overrides)
         if isinstance(overrides.get("solver"), dict):
             overrides["solver"] = SolverConfig(**overrides["solver"])

@@ -225,6 +225,7 @@ def test_classic_servos_do_not_time_out_on_a_2_ms_cycle():
 
     node = EmulatorNode(EmulatorConfig(profile="classic", bus="virtual:classic-servo-test"))
     try:
+        assert node.world.ramp.spec == default_ramp_spec("classic")  # hil emulate's default
         q = np.asarray(hoap3.DEFAULT_POSTURE_BUS_RAD, dtype=float)
         dt = canlink.load_contract(profile="classic").cycle_s
         for k in range(100):  # one command per cycle

@@ -57,7 +57,12 @@ def register(sub) -> None:
         metavar="S",
         help="simulated time (default 30 s)",
     )
-    p.add_argument("--ramp", default="default", metavar="PROFILE", help="ramp profile spec")
+    p.add_argument(
+        "--ramp",
+        default="default",
+        metavar="PROFILE",
+        help="ramp profile spec (default: the wire profile's default ramp)",
+    )
     p.add_argument("--seed", type=seed_arg, default=0, metavar="N", help="seed (default 0)")
     p.add_argument("--profile", default="fd", choices=("fd", "classic"), help="wire profile")
     p.add_argument("--gui", action="store_true", help="show the PyBullet GUI")
