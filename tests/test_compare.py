@@ -65,3 +65,22 @@ def test_plot_with_partial_static_limits(tmp_path):
     path = tmp_path / "r.png"
     plot(moving, {"sesc-kf": {"pitch +": 26.2}}, str(path))  # 'none' not searched yet
     assert path.stat().st_size > 1000
+
+
+def test_each_profile_writes_only_its_own_section_of_the_results_page():
+    from hil.compare import update_page
+
+    row = {"fell": True, "com_error_rms_mm": 60.0, "com_error_max_mm": 187.0}
+    fd = markdown({"none": row}, {}, RunConfig(), "hil compare")
+    classic = markdown({"none": row}, {}, RunConfig(profile="classic"), "hil compare --profile c")
+    assert "sine:roll_amp=15,pitch_amp=0" in classic  # the profile's default ramp, resolved
+    page = update_page("", "fd", fd)
+    assert page.startswith("# Results") and page.count("profile fd: generated") == 1
+    end = "<!-- end hil compare --profile fd -->"
+    page = page.replace(end, end + "\n\nBy hand (fd).")
+    page = update_page(page, "classic", classic)
+    again = update_page(page, "fd", fd.replace("60.000", "61.000"))
+    assert "By hand (fd)." in again and again.count("profile classic: generated") == 1
+    assert "61.000" in again and again.count("60.000") == 1  # classic's row kept, fd's replaced
+    assert again.index("profile fd: generated") < again.index("By hand (fd).")
+    assert again.index("By hand (fd).") < again.index("profile classic: generated")
