@@ -333,14 +333,15 @@ def print_table(out: dict, file=sys.stdout) -> None:
         print(f"{k:<{width}}  {v}", file=file)
 
 
-def warn_pitch(command: str, cfg, file=sys.stderr) -> None:
-    """Print the one-line warning of a pitching ramp on the classic profile, if any."""
+def warn_pitch(command: str, cfg, file=None) -> None:
+    """Print the one-line warning of a pitching ramp on the classic profile, if any (to
+    ``file``, default the current sys.stderr)."""
     from hil.runner import pitch_warning, validate
 
     validate(cfg)
     msg = pitch_warning(cfg.ramp, cfg.profile, cfg.duration_s, cfg.seed)
     if msg:
-        print(f"hil {command}: warning: {msg}", file=file, flush=True)
+        print(f"hil {command}: warning: {msg}", file=file or sys.stderr, flush=True)
 
 
 def run(args) -> int:
