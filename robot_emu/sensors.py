@@ -464,7 +464,6 @@ class SensorSuite:
         self.fsr = FootForceSensors(config.fsr, rngs[3])
         self._par = np.zeros(_k.N_PARAMS)
         self._par_dt: float | None = None
-        self._inputs = np.zeros(3 + 3 + 8)  # gyro, accel, FSR true values (one array)
         self.compiled = True
         """False: every model runs its Python ``sample`` (the reference)."""
 
@@ -547,16 +546,12 @@ class SensorSuite:
                 self,
             )
         g, a, f, chains = plan
-        x = self._inputs
-        x[0:3] = omega_imu_radps
-        x[3:6] = specific_force_imu_mps2
-        x[6:14] = fsr_true_n
         out = np.empty(_k.N_OUT, dtype=np.int64)
         _k.sample_sensors(
             np.asarray(q_bus_rad, dtype=float),
-            x[0:3],
-            x[3:6],
-            x[6:14],
+            np.asarray(omega_imu_radps, dtype=float),
+            np.asarray(specific_force_imu_mps2, dtype=float),
+            np.asarray(fsr_true_n, dtype=float),
             self._par if self._par_dt == dt_s else self._params(dt_s),
             g._bias,
             g._scale,

@@ -16,7 +16,6 @@ pitch joint about the rolled y). Each World owns its own PyBullet physics client
 from __future__ import annotations
 
 import contextlib
-import itertools
 import math
 import os
 import tempfile
@@ -39,7 +38,6 @@ GRAVITY_MPS2 = 9.81
 #: World.truth checks its CoM against PyBullet's link states every this many steps.
 TRUTH_CHECK_EVERY = 100
 _MAX_CONTACTS = 64  # contact points read per step (8 when standing)
-_chain = itertools.chain.from_iterable
 _RAMP_BLOCK = 100  # profile samples evaluated at once (vectorised; small: no stall at 1 kHz)
 # Foot frame axes at q = 0 in the world/ramp frame: x = sole normal (up), y = -y, z = forward.
 _R_FOOT_LEVEL = np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
@@ -752,6 +750,7 @@ class World:
         self._truth_static = _TruthStatic(self._masses, self.total_mass_kg, 2 * nm + 30)
         self._points = np.zeros((_MAX_CONTACTS, _k.POINT_WIDTH))
         self._no_contacts = np.zeros((0, _k.CONTACT_WIDTH))
+        self._contact_rows = np.zeros(_MAX_CONTACTS * _k.CONTACT_WIDTH)
         self._q_model = np.zeros(len(self._com_q_pos))
         self._R_base = np.zeros((3, 3))
 
@@ -904,10 +903,7 @@ class World:
 
     def _read_joints(self) -> None:
         js = pb.getJointStates(self.robot_id, self._movable_idx, physicsClientId=self._cid)
-        q, qd, _, _ = zip(*js, strict=True)
-        n, st = self._n_movable, self._state
-        st[:n] = q
-        st[n : 2 * n] = qd
+        self._state[: 2 * self._n_movable] = [s[0] for s in js] + [s[1] for s in js]
 
     def _apply_robot_targets(self) -> None:
         sc = self.config.servo
@@ -1052,20 +1048,13 @@ class World:
         st[2 * n + 34 :] = base_p + base_q
         cps = pb.getContactPoints(self.robot_id, self.ramp_id, physicsClientId=c)
         if cps:
-            rows = np.fromiter(
-                _chain(
-                    (cp[3],)
-                    + cp[5]
-                    + (cp[8], cp[9])
-                    + cp[7]
-                    + (cp[10],)
-                    + cp[11]
-                    + (cp[12],)
-                    + cp[13]
-                    for cp in cps[:_MAX_CONTACTS]
-                ),
-                float,
-            ).reshape(-1, _k.CONTACT_WIDTH)
+            flat: list[float] = []
+            add = flat.extend
+            for cp in cps[:_MAX_CONTACTS]:  # the _kernels.CONTACT_WIDTH columns
+                add((cp[3], *cp[5], cp[8], cp[9], *cp[7], cp[10], *cp[11], cp[12], *cp[13]))
+            buf = self._contact_rows
+            buf[: len(flat)] = flat
+            rows = buf[: len(flat)].reshape(-1, _k.CONTACT_WIDTH)
         else:
             rows = self._no_contacts
         self._n_contacts = len(rows)
