@@ -493,3 +493,24 @@ def window_measurement(x, P, acc_a, acc_c, q, z, H, Rm) -> tuple[float, bool, bo
     if not math.isfinite(nis):
         nis = math.inf if use_a or m > 0.0 else math.nan
     return nis, use_a, use_c
+
+
+@njit(cache=True)
+def kf_predict(x0, P, F, Q, U, x_out, P_out):  # pragma: no cover - compiled
+    """filterpy.kalman.predict(x0, P, F, Q, u=U, B=I): x = F x0 + U, P = F P F^T + Q
+    (column vector x0, U: (n, 1))."""
+    x_out[:] = F @ x0 + U
+    P_out[:] = F @ P @ F.T + Q
+
+
+@njit(cache=True)
+def kf_update(x, P, z, R, H, x_out, P_out):  # pragma: no cover - compiled
+    """filterpy.kalman.update(x, P, z, R, H) with z a column vector: y = z - H x,
+    S = H P H^T + R, K = P H^T S^-1, x += K y, P = (I - K H) P (I - K H)^T + K R K^T."""
+    y = z - H @ x
+    PHt = P @ H.T
+    S = H @ PHt + R
+    K = PHt @ np.linalg.inv(S)
+    x_out[:] = x + K @ y
+    I_KH = np.eye(P.shape[0]) - K @ H
+    P_out[:] = I_KH @ P @ I_KH.T + K @ R @ K.T

@@ -111,6 +111,9 @@ class SlopeEstimator:
         self._U = np.zeros((N_X, 1))
         self._Q = np.zeros((N_X, N_X))
         self._I = np.eye(N_X)
+        self._xn, self._Pn = np.zeros((N_X, 1)), np.zeros((N_X, N_X))  # next x, P
+        self.compiled = True
+        """False: the filterpy predict / update functions themselves (the reference)."""
         self._x0 = np.zeros((N_X, 1))
         self._mem = np.zeros(24)
         self._Rp = np.eye(3)
@@ -216,9 +219,18 @@ class SlopeEstimator:
         self._U[:] = 0.0
         self._Q[:] = 0.0
 
+    def _swap(self) -> None:
+        """x, P <- the compiled step's outputs (fresh arrays: callers may keep the old ones)."""
+        self.x, self._xn = self._xn, np.empty_like(self._xn)
+        self.P, self._Pn = self._Pn, np.empty_like(self._Pn)
+
     def _propagate_cov(self) -> None:
         """filterpy predict over the window: x = Phi x0 + U, P = Phi P Phi^T + sum Q."""
-        self.x, self.P = kf_predict(self._x0, self.P, self._Phi, self._Q, self._U, self._I)
+        if self.compiled:  # filterpy's predict, compiled (held to it by the tests)
+            K.kf_predict(self._x0, self.P, self._Phi, self._Q, self._U, self._xn, self._Pn)
+            self._swap()
+        else:
+            self.x, self.P = kf_predict(self._x0, self.P, self._Phi, self._Q, self._U, self._I)
         self._start_window()
         self._cov_due = True
 
@@ -402,7 +414,11 @@ class SlopeEstimator:
                 self._nis_run = 0
         if use_a or use_c:
             # z is a column vector and H is passed: filterpy keeps x (n, 1)
-            self.x, self.P = kf_update(self.x, self.P, self._z, self._Rw, self._Hw)
+            if self.compiled:  # filterpy's update, compiled (held to it by the tests)
+                K.kf_update(self.x, self.P, self._z, self._Rw, self._Hw, self._xn, self._Pn)
+                self._swap()
+            else:
+                self.x, self.P = kf_update(self.x, self.P, self._z, self._Rw, self._Hw)
         self._acc_a[0:3] = 0.0
         self._acc_c[:] = 0.0
         self._check_health()

@@ -345,3 +345,19 @@ def test_accel_update_every_cycle_matches_windowed():
         errs.append(np.r_[o["roll"][m] - d.roll_rad[m], o["pitch"][m] - d.pitch_rad[m]])
     rms = [math.sqrt(np.mean(e**2)) for e in errs]
     assert abs(rms[0] - rms[1]) < 0.3 * rms[1]
+
+
+def test_compiled_predict_and_update_equal_filterpy():
+    """The compiled predict / update (estimator._kernels) against filterpy's own functions, on
+    a moving ramp with sway, lever arm and a gated transient: same estimates to 1e-12."""
+    d = simulate(SimConfig(seed=4, duration_s=3.0, sway_amp_rad=5 * DEG))
+    ref = SlopeEstimator()
+    ref.compiled = False
+    fast = SlopeEstimator()
+    assert fast.compiled
+    a = run_filter(fast, d, use_omega_rel=True, use_lever=True)
+    b = run_filter(ref, d, use_omega_rel=True, use_lever=True)
+    for key in ("roll", "pitch", "roll_std", "pitch_std", "bias"):
+        np.testing.assert_allclose(a[key], b[key], rtol=1e-12, atol=1e-15, err_msg=key)
+    np.testing.assert_allclose(fast.P, ref.P, rtol=1e-10, atol=1e-18)
+    assert np.ptp(a["roll"][1000:]) > 1 * DEG  # the ramp moved: the filter worked
