@@ -28,6 +28,8 @@ DEFAULT_BUS_SPEC = "udp_multicast:ff11:7079:7468:6f6e:6465:6d6f:6d63:6173@43113"
 """Interface-local IPv6 multicast: no root, no kernel module, never leaves the host."""
 
 DEFAULT_UDP_PORT = 43113
+#: Receive queue asked for on udp_multicast buses (bytes; capped by net.core.rmem_max).
+RECEIVE_BUFFER_BYTES = 4 << 20
 _ACCEPTED = (
     "accepted: socketcan:CHANNEL, udp_multicast:GROUP[@PORT] (GROUP in ff11::/16), "
     "virtual:NAME, config, or INTERFACE:CHANNEL with a python-can interface"
@@ -349,6 +351,13 @@ class LocalUdpMulticastBus(UdpMulticastBus):
             mc.shutdown()
             raise can.CanInitializationError("could not create the sending socket") from exc
         self._tx = tx
+        # A deep receive queue: a node stalled by its machine for tens of ms (a loaded host)
+        # finds the frames of those cycles waiting, not dropped by a full 208 KiB default queue
+        # (about 30 cycles of traffic). The kernel caps the request at net.core.rmem_max.
+        try:
+            self._rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+        except OSError:
+            pass
         # connect() where the kernel's route for the group is known: no route lookup per frame
         ifindex = _multicast_ifindex(self._dest[0]) if family == socket.AF_INET6 else None
         self._connected = False

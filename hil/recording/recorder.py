@@ -91,6 +91,10 @@ def attachments(profile: str, urdf_path: str | None, config: dict) -> list:
 
 def _main(q, failed, status, path: str | None, opts: dict) -> None:
     import canlink
+    from canlink.rt import request_background
+
+    # Beside real-time nodes the recorder takes what they leave (it never sits in the loop)
+    request_background()
     from hil.errors import UserError
     from hil.recording.encode import LOG_ERROR, LOG_WARNING, Encoder
     from hil.recording.scene import SceneBuilder
