@@ -1,0 +1,194 @@
+"""Real-time support: the udp_multicast bus's packing and kernel acceptance filter against stock
+python-can, real-time scheduling requests, the robot's timing figures, `hil rt-check` and a
+short `hil run --realtime`."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import subprocess
+import sys
+import time
+
+import can
+import numpy as np
+import pytest
+from can.interfaces.udp_multicast.utils import pack_message
+
+from canlink.bus import LocalUdpMulticastBus, _Packer
+from canlink.rt import frozen_gc, node_cpu, request_background, request_realtime
+from hil.rtcheck import THIN_MARGIN, verdict
+
+GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
+
+
+def _port(offset: int) -> int:
+    return 20000 + (os.getpid() * 17 + 9000 + offset) % 30000
+
+
+def test_packer_is_python_cans_pack_message_byte_for_byte():
+    pk, rng = _Packer(), random.Random(1)
+    for _ in range(3000):
+        n = rng.choice([0, 1, 7, 8, 12, 16, 20, 24, 64])
+        fd = n > 8 or rng.random() < 0.5
+        ext = rng.random() < 0.3
+        m = can.Message(
+            timestamp=rng.random() * 1e9 if rng.random() < 0.5 else 0.0,
+            arbitration_id=rng.randrange(0x20000000 if ext else 0x800),
+            is_extended_id=ext,
+            data=bytes(rng.randrange(256) for _ in range(n)),
+            is_fd=fd,
+            bitrate_switch=fd and rng.random() < 0.7,
+            channel=rng.choice([None, "x"]),
+            check=False,
+        )
+        assert pk.pack(m) == pack_message(m)
+
+
+def test_kernel_acceptance_filter_keeps_only_matching_frames_stock_peers_see_all():
+    port = _port(1)
+    a = LocalUdpMulticastBus(GROUP, port=port, fd=True)
+    f = LocalUdpMulticastBus(
+        GROUP, port=port, fd=True, can_filters=[{"can_id": 0x100, "can_mask": 0x7FF}]
+    )
+    stock = can.Bus(interface="udp_multicast", channel=GROUP, port=port, fd=True)
+    try:
+        assert f.kernel_id_filter, "the filter should be attached in the kernel here"
+        ids = [0x100, 0x300, 0x101, 5, 200, 0x100, 0x7FF]
+        for i in ids:
+            a.send(can.Message(arbitration_id=i, data=bytes(12), is_fd=True, is_extended_id=False))
+        time.sleep(0.05)
+        # the raw receive (no software filter) sees only what the kernel let through
+        raw = []
+        while (m := f._recv_internal(0.01)[0]) is not None:
+            raw.append(m.arbitration_id)
+        assert raw == [0x100, 0x100]
+        got = []
+        while (m := stock.recv(0.01)) is not None:
+            got.append(m.arbitration_id)
+        assert got == ids
+        f.set_filters(None)  # removed: everything again (own frames still dropped)
+        a.send(can.Message(arbitration_id=0x300, data=bytes(8), is_extended_id=False))
+        time.sleep(0.02)
+        assert f.recv(0.2).arbitration_id == 0x300
+    finally:
+        for b in (a, f, stock):
+            b.shutdown()
+
+
+def test_receive_queue_is_deep():
+    import socket
+
+    b = LocalUdpMulticastBus(GROUP, port=_port(2), fd=True)
+    try:
+        assert b._rx.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) >= 1 << 20
+    finally:
+        b.shutdown()
+
+
+def test_realtime_requests_report_what_was_granted():
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(1) as pool:  # a child process: its scheduling dies with it
+        granted = pool.apply(request_realtime, (node_cpu("robot"),))
+        nice = pool.apply(request_background)
+    assert "SCHED_FIFO" in granted and "timer slack" in granted and "memory" in granted
+    assert nice.startswith("nice")
+
+
+def test_frozen_gc_freezes_and_restores():
+    import gc
+
+    before = gc.get_freeze_count()
+    with frozen_gc():
+        assert gc.get_freeze_count() > before
+    assert gc.get_freeze_count() == before
+
+
+@pytest.mark.parametrize(
+    "work, latency, wake, misses, fell, answer",
+    [
+        (400.0, 500.0, 20.0, 0, False, "holds"),
+        (700.0, 500.0, 150.0, 0, False, "holds, margin thin"),
+        (400.0, 900.0, 20.0, 0, False, "holds, margin thin"),
+        (400.0, 500.0, 20.0, 5, False, "does not hold"),  # 5 of 3000 = 0.17 % misses
+        (980.0, 500.0, 40.0, 0, False, "does not hold"),
+        (400.0, 500.0, 20.0, 0, True, "does not hold"),
+    ],
+)
+def test_rt_check_verdict(work, latency, wake, misses, fell, answer):
+    timer = {"wakeup_p99_us": wake}
+    run = {
+        "sim_time_s": 3.0,
+        "emulator_busy_p99_us": work,
+        "command_latency_p99_us": latency,
+        "deadline_misses": misses,
+        "fell": fell,
+    }
+    v = verdict(1000.0, timer, run)
+    assert v["answer"] == answer
+    assert v["robot_margin_us"] == pytest.approx(1000.0 - work - wake)
+    assert v["controller_margin_us"] == pytest.approx(1000.0 - latency)
+    if answer == "holds":
+        assert v["margin_pct"] >= 100 * THIN_MARGIN
+
+
+def test_tight_timing_warning():
+    from hil.runner import tight_timing_warning
+
+    assert tight_timing_warning(0.001, 500.0, 600.0, 0) is None
+    msg = tight_timing_warning(0.001, 900.0, 600.0, 0)
+    assert msg and "\n" not in msg and "900 us" in msg and "hil rt-check" in msg
+    assert tight_timing_warning(0.001, 300.0, 400.0, 3) is not None  # misses already
+
+
+def test_node_reports_its_work_and_the_command_latency():
+    from tests.test_node_emulator import _run
+
+    out, tr, _, _ = _run(2, "timing", duration_s=0.2)
+    for name in ("emulator_busy", "command_latency"):
+        p50, p99, mx = (out[f"{name}_{q}_us"] for q in ("p50", "p99", "max"))
+        assert 0 < p50 <= p99 <= mx < 1e6
+    # SYNC(k) wall times are increasing; the work of a cycle ends before the next SYNC
+    assert (np.diff(tr["wall_s"]) > 0).all()
+    period_us = np.diff(tr["wall_s"]) * 1e6
+    assert out["emulator_busy_p50_us"] <= np.percentile(period_us, 50) + 1.0
+
+
+def _hil(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "hil.cli", *args], capture_output=True, text=True, timeout=timeout
+    )
+
+
+def test_rt_check_bad_input_is_one_line():
+    p = _hil("rt-check", "--seconds", "0.1")
+    assert p.returncode == 2 and "--seconds" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_realtime_run_keeps_the_clock_and_reports_its_timing():
+    """A short `hil run --realtime`: on a loaded 2-core machine its deadline figures are not
+    judged here (bench/bench_loop.py and `hil rt-check` are); that it runs on the clock and
+    reports every timing figure is."""
+    bus = f"udp_multicast:{GROUP}@{_port(3)}"
+    p = _hil("run", "--realtime", "--duration", "2", "--json", "--no-log", "--bus", bus)
+    assert p.returncode in (0, 1), p.stderr
+    out = json.loads(p.stdout)
+    assert out["mode"] == "realtime" and out["sim_time_s"] == 2.0
+    assert 0.9 < out["realtime_factor"] < 1.05  # the loop's own wall time: the clock
+    for key in (
+        "sync_period_p50_us",
+        "sync_period_p99_us",
+        "sync_period_max_us",
+        "emulator_busy_p99_us",
+        "command_latency_p99_us",
+        "deadline_misses",
+        "commands_late",
+    ):
+        assert out[key] is not None, key
+    assert 990 <= out["sync_period_p50_us"] <= 1010
+    assert "SCHED_FIFO" in out["rt_scheduling"]["emulator"]
