@@ -430,8 +430,9 @@ class EmulatorNode:
         return self.summary()
 
     def timing(self) -> dict:
-        """The robot's work per cycle (SYNC(k) to the sensors of k+1 ready) and the command
-        latency (SYNC(k) to the answer's arrival), p50/p99/max in us (None before any)."""
+        """The robot's work per cycle (SYNC(k) to the sensors of k+1 ready), the command
+        latency (SYNC(k) to the answer's arrival) and the SYNC period, p50/p99/max in us (None
+        before any)."""
         out = {}
         for name, xs in (("emulator_busy", self._busy_s), ("command_latency", self._latency_s)):
             a = np.asarray(xs, dtype=float) * 1e6
@@ -442,6 +443,15 @@ class EmulatorNode:
                 strict=True,
             ):
                 out[f"{name}_{q}_us"] = None if v is None else round(float(v), 1)
+        period = np.diff(np.asarray(self._sync_wall, dtype=float)) * 1e6
+        for q, v in zip(
+            ("p50", "p99", "max"),
+            (np.percentile(period, 50), np.percentile(period, 99), period.max())
+            if period.size
+            else (None,) * 3,
+            strict=True,
+        ):
+            out[f"sync_period_{q}_us"] = None if v is None else round(float(v), 1)
         return out
 
     def summary(self) -> dict:

@@ -141,7 +141,7 @@ def run(args) -> int:
         from hil.recording import emulator_hook
 
         node.on_cycle = emulator_hook(node, tel)
-    n = int(round(args.duration * 1000))
+    n = int(round(args.duration / node.contract.cycle_s))  # bus cycles (2 ms in classic)
     bar = None
     if not args.json:
         from tqdm import tqdm
