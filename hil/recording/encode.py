@@ -174,6 +174,22 @@ def _finite(vals) -> bool:
     return all(v - v == 0.0 for v in vals)
 
 
+#: Timing fields of /truth (the period that ended at the cycle's SYNC) and of the closing
+#: /emulator message (the last cycle's), from the seconds the tap records; 0.1 us resolution.
+TIMING_KEYS = ("sync_period_us", "emulator_busy_us", "command_latency_us")
+CLOSING_TIMING_KEYS = ("emulator_busy_us", "command_latency_us")
+
+
+def _timing_text(keys, seconds) -> str:
+    """',"key":value' for each finite value (in us, 0.1 us); a value not known is left out."""
+    out = ""
+    for key, x in zip(keys, seconds, strict=True):
+        us = round(float(x) * 1e6, 1)
+        if us - us == 0.0:
+            out += f',"{key}":{us!r}'
+    return out
+
+
 class Encoder:
     """Writes the channels of one run. base_ns: log time of cycle 0; dt_ns: cycle period.
 
@@ -206,6 +222,7 @@ class Encoder:
         self._contact = None
         self._emu_prev = None
         self._emu_state = None
+        self._last_t_s = math.nan
         self._ctrl_prev = (None, 0)
         self.fell_logged = False
         self.counts = {"frames": 0, "truth": 0, "controller": 0, "events": 0}
@@ -277,7 +294,8 @@ class Encoder:
         (
             _, k, t_wall, t_s, roll, pitch, droll, dpitch, com, feet, c, cmd_ok, hold,
             dmiss, timeouts, late, clamped, rejected_cmd, frames_rej, frames_lost,
-        ) = rec  # fmt: skip
+        ) = rec[:20]  # fmt: skip
+        timing = _timing_text(TIMING_KEYS, rec[20]) if len(rec) > 20 else ""
         t = self.t(k)
         feet = np.asarray(feet, dtype=float).reshape(-1, 3).tolist()
         if self._foot0 is None:
@@ -311,6 +329,7 @@ class Encoder:
             )
         else:
             text = _json(truth).decode()[:-1]
+        text += timing
         fell = False
         poly = None
         if c is not None:
@@ -344,29 +363,45 @@ class Encoder:
             self.w.write_raw("/tf", t, _json(tf), t_wall)
             self.w.write_raw("/scene", t, _json(scene), t_wall)
         cur = (dmiss, timeouts, late, clamped, rejected_cmd, frames_rej, frames_lost, hold)
+        self._counters(k, t, t_s, t_wall, cmd_ok, cur, k % EMULATOR_EVERY == 0)
+        self._last_t_s = t_s
+        if fell and not self.fell_logged:
+            self.fell_logged = True
+            self.event(t, LOG_FATAL, "emulator", f"cycle {k}: robot fell ({c[5]})")
+
+    def closing(self, rec: tuple) -> None:
+        """The emulator's closing record ("T"): the counters after its last period and drain,
+        and the last cycle's work and command latency (in no /truth message)."""
+        _, k, t_wall, cmd_ok, hold, *counters, timing = rec
+        t_wall -= t_wall % 1000
+        cur = (*counters, hold)
+        extra = _timing_text(CLOSING_TIMING_KEYS, timing)
+        self._counters(k, self.t(k), self._last_t_s, t_wall, cmd_ok, cur, True, extra)
+
+    def _counters(self, k, t, t_s, t_wall, cmd_ok, cur, due, extra="") -> None:
+        """/emulator (sparse: on any change, when `due`, else the last value holds) and the
+        events of the counters that grew."""
+        dmiss, timeouts, late, clamped, rejected_cmd, frames_rej, frames_lost, hold = cur
         prev = self._emu_prev
         state = (cur, bool(cmd_ok))
-        if state != self._emu_state or k % EMULATOR_EVERY == 0:
-            # sparse: on any change, else every EMULATOR_EVERY cycles (hold the last value)
-            self.w.write_raw(
-                "/emulator",
-                t,
-                _json({
-                    "cycle": k,
-                    "t_s": fl(t_s),
-                    "t_wall_ns": t_wall,
-                    "command_ok": bool(cmd_ok),
-                    "servo_hold": bool(hold),
-                    "deadline_misses": dmiss,
-                    "commands_timed_out": timeouts,
-                    "commands_late": late,
-                    "commands_clamped": clamped,
-                    "commands_rejected": rejected_cmd,
-                    "frames_rejected": frames_rej,
-                    "frames_lost": frames_lost,
-                }),
-                t_wall,
-            )  # fmt: skip
+        if state != self._emu_state or due:
+            text = _json({
+                "cycle": k,
+                "t_s": fl(t_s),
+                "t_wall_ns": t_wall,
+                "command_ok": bool(cmd_ok),
+                "servo_hold": bool(hold),
+                "deadline_misses": dmiss,
+                "commands_timed_out": timeouts,
+                "commands_late": late,
+                "commands_clamped": clamped,
+                "commands_rejected": rejected_cmd,
+                "frames_rejected": frames_rej,
+                "frames_lost": frames_lost,
+            })  # fmt: skip
+            if extra:
+                text = text[:-1] + extra.encode() + b"}"
+            self.w.write_raw("/emulator", t, text, t_wall)
         self._emu_state = state
         if prev is not None:
             labels = (
@@ -384,9 +419,6 @@ class Encoder:
             if hold and not prev[-1]:
                 self.event(t, LOG_WARNING, "emulator", f"cycle {k}: servos hold (no command)")
         self._emu_prev = cur
-        if fell and not self.fell_logged:
-            self.fell_logged = True
-            self.event(t, LOG_FATAL, "emulator", f"cycle {k}: robot fell ({c[5]})")
 
     def controller(self, rec: tuple) -> None:
         (_, k, t_wall, cus, state, flags, roll, pitch, target, com, q_cmd, rej, lost, e) = rec
@@ -462,3 +494,5 @@ class Encoder:
             self.emulator(rec)
         elif kind == "C":
             self.controller(rec)
+        elif kind == "T":
+            self.closing(rec)

@@ -108,14 +108,28 @@ GROUND_TRUTH = _obj(
         "base_quat_xyzw": _arr(NUM, 4, "WAIST frame orientation, world"),
         "foot_contact": _arr(BOOL, 2, "right, left foot touches the ramp"),
         "foot_slip_m": _d(NUM, "largest horizontal foot displacement since cycle 0, ramp frame"),
+        # the robot node's timing of the period that ended at this cycle's SYNC (cycle - 1)
+        "sync_period_us": _d(
+            NUM, "SYNC(cycle) - SYNC(cycle - 1), us (monotonic clock; absent at cycle 0)"
+        ),
+        "emulator_busy_us": _d(
+            NUM, "robot work of cycle - 1: SYNC(cycle - 1) to the sensors of this cycle ready, us"
+        ),
+        "command_latency_us": _d(
+            NUM,
+            "SYNC(cycle - 1) to the arrival of the command answering it, us (absent: none came)",
+        ),
         "q_rad": _arr(NUM, None, "true bus joint positions, Fujitsu order (scene cycles only)"),
         "fell": BOOL,
         "fell_reason": STR,
     },
     required=("cycle",),
     title="hil.GroundTruth",
-    desc="Simulator ground truth of one cycle (never on the robot's bus). Contact-derived "
-    "fields, base pose and q_rad are present every 10th cycle (the emulator's trace rate)",
+    desc="Simulator ground truth of one cycle (never on the robot's bus), with the robot "
+    "node's timing of the period that ended at its SYNC (one record late: cycle - 1's work and "
+    "latency are known at this cycle's tick). Contact-derived fields, base pose and q_rad are "
+    "present every 10th cycle (the emulator's trace rate). publish_time: when SYNC(cycle) went "
+    "out (monotonic clock shifted to the epoch once, us resolution)",
 )
 
 EMU_FIELDS = ("cycle", "t_s", "t_wall_ns", "command_ok", "servo_hold", "deadline_misses",
@@ -135,10 +149,19 @@ EMULATOR = _obj(
         "commands_rejected": _d(INT, "running total"),
         "frames_rejected": _d(INT, "running total at the robot's receiver"),
         "frames_lost": _d(INT, "running total at the robot's receiver (E2E counter gaps)"),
+        "emulator_busy_us": _d(
+            NUM, "closing message only: the robot work of the last cycle, us (/truth has the rest)"
+        ),
+        "command_latency_us": _d(
+            NUM, "closing message only: SYNC(last cycle) to its answer's arrival, us"
+        ),
     },
     required=tuple(k for k in EMU_FIELDS if k != "t_s"),
     title="hil.EmulatorCycle",
-    desc="The robot node's counters: written when any value changes, else every 100 cycles",
+    desc="The robot node's counters: written when any value changes, else every 100 cycles, "
+    "and once at the end (the closing message: the totals after the last period and the drain "
+    "of late frames). t_wall_ns: when SYNC(cycle) went out (monotonic clock shifted to the epoch "
+    "once, us resolution)",
 )
 
 CONTROLLER = _obj(

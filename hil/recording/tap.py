@@ -8,7 +8,10 @@ echoes a node's own frames back; those are the frames already noted at send).
 
 Record tuples (first item is the kind):
   ("F", t_wall_ns, arbitration_id, data bytes, is_fd, bitrate_switch, dir 0 tx / 1 rx)
-  ("E", cycle, t_wall_ns, truth fields..., contact tuple or None, command_ok, hold, counters)
+  ("E", cycle, t_sync_ns, truth fields..., contact tuple or None, command_ok, hold, counters,
+        (sync_period_s, busy_s, latency_s) of the period that ended at SYNC(cycle))
+  ("T", last cycle, t_sync_ns, command_ok, hold, counters, (busy_s, latency_s) of it): once, at
+        close, after the node's last period and its drain (what no "E" record can know)
   ("C", cycle, t_wall_ns, compute_us, state, flags, roll, pitch, target_xy, com_xy, q_cmd,
         frames_rejected, frames_lost, estimate or None)
 """
@@ -42,6 +45,8 @@ class Telemetry:
         self.batch: list[tuple] = []
         self.dropped_batches = 0
         self._cycles = 0
+        #: Called by close() before the last batch ships: a hook's closing record ("T").
+        self.closing = None
 
     def add(self, rec: tuple) -> None:
         self.batch.append(rec)
@@ -69,6 +74,8 @@ class Telemetry:
 
     def close(self) -> None:
         """Ship what is left and say how many batches were dropped."""
+        if self.closing is not None:
+            self.closing()
         self.flush()
         try:
             self.q.put(("D", self.source, self.dropped_batches), timeout=PUT_TIMEOUT_S)
@@ -111,14 +118,26 @@ class TapBus:
 
 
 def emulator_hook(node, tel: Telemetry):
-    """An ``EmulatorNode.on_cycle`` hook that records truth and counters.
+    """An ``EmulatorNode.on_cycle`` hook that records truth, counters and the cycle's timing.
 
     Contact-derived truth (support polygon, margin, contacts, fall) costs a convex hull, so like
     the node's own trace it is read only every ``trace.contact_every`` cycles, together with the
     base pose and the true joint positions; the rest is read every cycle.
+
+    Timing (read from the node's own per-cycle lists, docs/logging.md): the record's time is
+    when SYNC(k) went out, on the monotonic clock (``perf_counter``) shifted once to the epoch,
+    so record times difference exactly; the record carries the period that ended at SYNC(k):
+    SYNC(k) - SYNC(k-1), the robot's work of cycle k-1 and the latency of the answer to
+    SYNC(k-1) (known only at tick k, hence one record late). The last cycle's work and latency
+    go in the closing "T" record.
     """
     stats, rx, servos = node.stats, node.rx.stats, node.servos
     every = max(1, int(getattr(node.trace, "contact_every", 1)))
+    sync, busy, latency = node._sync_wall, node._busy_s, node._latency_s
+    # one shift from the monotonic clock to the epoch: times keep the monotonic differences
+    off_ns = time.time_ns() - time.perf_counter_ns()
+    nan = float("nan")
+    last = [0, True]  # cycle, command_ok of the last record
 
     def on_cycle(k, truth, readings, targets, cmd) -> None:
         c = None
@@ -134,11 +153,19 @@ def emulator_hook(node, tel: Telemetry):
                 truth.base_quat_xyzw,
                 np.array(truth.q_rad, dtype=float),
             )
+        i = len(sync) - 1  # this cycle's index in the node's lists
+        t_sync = sync[i]
+        timing = (
+            t_sync - sync[i - 1] if i else nan,
+            busy[i - 1] if 0 < i <= len(busy) else nan,
+            latency[i - 1] if 0 < i <= len(latency) else nan,
+        )
+        last[0], last[1] = k, cmd is not None
         tel.batch.append(
             (
                 "E",
                 k,
-                time.time_ns(),
+                off_ns + round(t_sync * 1e9),
                 truth.t_s,
                 truth.ramp_roll_rad,
                 truth.ramp_pitch_rad,
@@ -156,11 +183,35 @@ def emulator_hook(node, tel: Telemetry):
                 servos.rejected,
                 rx.total_rejected,
                 rx.total_lost,
+                timing,
             )
         )
         if not tel.end_cycle():
             node.stop()
 
+    def closing() -> None:
+        i = len(sync) - 1
+        if i < 0:
+            return
+        tel.batch.append(
+            (
+                "T",
+                last[0],
+                off_ns + round(sync[i] * 1e9),
+                last[1],
+                servos.hold,
+                stats.deadline_misses,
+                stats.commands_timed_out,
+                stats.commands_late,
+                servos.clamped,
+                servos.rejected,
+                rx.total_rejected,
+                rx.total_lost,
+                (busy[i] if i < len(busy) else nan, latency[i] if i < len(latency) else nan),
+            )
+        )
+
+    tel.closing = closing
     return on_cycle
 
 
