@@ -100,6 +100,7 @@ class ComputeHistogram:
         self.counts = np.zeros(self.BINS, dtype=np.int64)
         self._buf: list[float] = []
         self.over: list[float] = []
+        self.under: list[float] = []  # below 0 (not from our recorder; kept exact)
         self.n = 0
 
     def add(self, us: float) -> None:
@@ -119,17 +120,37 @@ class ComputeHistogram:
         self._add(a)
 
     def _add(self, a: np.ndarray) -> None:
+        a = a[np.isfinite(a)]
         idx = np.rint(a / self.RES_US).astype(np.int64)
         big = idx >= self.BINS
+        neg = idx < 0
         self.over.extend(a[big].tolist())
-        np.add.at(self.counts, idx[~big], 1)
+        self.under.extend(a[neg].tolist())
+        np.add.at(self.counts, idx[~(big | neg)], 1)
         self.n += a.size
 
     def _kth(self, k: int, cum: np.ndarray) -> float:
+        nu = len(self.under)
+        if k < nu:
+            return sorted(self.under)[k]
+        k -= nu
         i = int(np.searchsorted(cum, k + 1))
         if i < self.BINS:
             return i * self.RES_US
         return sorted(self.over)[k - int(cum[-1])]
+
+    def max(self) -> float | None:
+        """The largest value added (None if none)."""
+        return self.percentile(100.0)
+
+    def values(self) -> tuple[np.ndarray, np.ndarray]:
+        """(values_us, counts) of every value added, ascending (for weighted histograms)."""
+        self._flush()
+        nz = np.nonzero(self.counts)[0]
+        v = np.concatenate([np.sort(np.asarray(self.under, dtype=float)), nz * self.RES_US,
+                            np.sort(np.asarray(self.over, dtype=float))])  # fmt: skip
+        c = np.concatenate([np.ones(len(self.under)), self.counts[nz], np.ones(len(self.over))])
+        return v, c
 
     def percentile(self, q: float) -> float | None:
         """numpy.percentile (linear) of the values added."""
@@ -154,6 +175,71 @@ class ComputeHistogram:
         return h, edges
 
 
+class Envelope:
+    """A time series kept as at most `cap` buckets of `width` consecutive values each: start
+    time, min, max, mean (the width doubles when full, merging pairs). Unlike a decimated
+    Series no spike is lost: a 1 h run at 1 kHz keeps every period's extreme."""
+
+    def __init__(self, cap: int = 2000) -> None:
+        self.cap, self.width = cap, 1
+        self._b = np.empty((cap, 5))  # t0, lo, hi, sum, n
+        self._k = 0
+        self._cur = None  # the open bucket [t0, lo, hi, sum, n]
+
+    def columns(self, t: np.ndarray, v: np.ndarray) -> None:
+        ok = np.isfinite(v)
+        t, v = np.asarray(t, dtype=float)[ok], np.asarray(v, dtype=float)[ok]
+        i, n = 0, len(v)
+        while i < n:
+            if self._cur is not None:  # fill the open bucket first
+                c = self._cur
+                take = min(self.width - int(c[4]), n - i)
+                seg = v[i : i + take]
+                c[1], c[2] = min(c[1], seg.min()), max(c[2], seg.max())
+                c[3] += seg.sum()
+                c[4] += take
+                i += take
+                if c[4] == self.width:
+                    self._cur = None  # before the push: a merge may open an odd bucket
+                    self._push(np.array([c]))
+                continue
+            w = self.width
+            m = min((n - i) // w, self.cap - self._k)
+            if m:
+                seg = v[i : i + m * w].reshape(m, w)
+                t0 = t[i : i + m * w : w]
+                rows = [t0, seg.min(axis=1), seg.max(axis=1), seg.sum(axis=1), np.full(m, w)]
+                self._push(np.column_stack(rows))
+                i += m * w
+            elif i < n:
+                self._cur = [t[i], math.inf, -math.inf, 0.0, 0]
+
+    def _push(self, rows: np.ndarray) -> None:
+        self._b[self._k : self._k + len(rows)] = rows
+        self._k += len(rows)
+        if self._k >= self.cap:  # merge pairs; an odd last bucket stays open
+            b = self._b[: self._k]
+            pairs = b[: self._k // 2 * 2].reshape(-1, 2, 5)
+            merged = np.column_stack([pairs[:, 0, 0], pairs[:, :, 1].min(axis=1),
+                                      pairs[:, :, 2].max(axis=1), pairs[:, :, 3].sum(axis=1),
+                                      pairs[:, :, 4].sum(axis=1)])  # fmt: skip
+            odd = b[-1].tolist() if self._k % 2 else None
+            self._k = len(merged)
+            self._b[: self._k] = merged
+            self.width *= 2
+            if odd is not None:
+                self._cur = odd
+
+    def array(self) -> np.ndarray:
+        """Rows (t0, min, max, mean) of every bucket, the open one last."""
+        rows = self._b[: self._k]
+        if self._cur is not None and self._cur[4]:
+            rows = np.vstack([rows, [self._cur]])
+        out = rows[:, :4].copy()
+        out[:, 3] = rows[:, 3] / np.maximum(rows[:, 4], 1)
+        return out
+
+
 def _nan(x) -> float:
     return float("nan") if x is None else float(x)
 
@@ -174,6 +260,12 @@ class Analysis:
     #: compute times from CTRL_HEARTBEAT (a log without /controller, e.g. `hil record`)
     heartbeat: ComputeHistogram = field(default_factory=ComputeHistogram)
     misses: Series = field(default_factory=lambda: Series(4))  # t, misses, timeouts, late
+    #: the robot node's timing per cycle (us): SYNC period, its work, the command latency
+    sync_period: ComputeHistogram = field(default_factory=ComputeHistogram)
+    busy: ComputeHistogram = field(default_factory=ComputeHistogram)
+    latency: ComputeHistogram = field(default_factory=ComputeHistogram)
+    period_time: Envelope = field(default_factory=Envelope)  # SYNC period over simulated time
+    cycle_us: float = 1000.0  # the contract's cycle period
     load: Series = field(default_factory=lambda: Series(2, cap=1000))  # t, measured load %
     loss: Series = field(default_factory=lambda: Series(5))  # t, robot lost, rej, ctrl lost, rej
     events: list = field(default_factory=list)
@@ -207,7 +299,8 @@ PENDING_MAX = 200_000
 _TRUTH = FieldSpec(
     [("cycle", -1), ("t_s", -1), ("ramp_roll_rad", -1), ("ramp_pitch_rad", -1),
      ("com_world_m", 0), ("com_world_m", 1), ("foot_slip_m", -1), ("support_centre_xy_m", 0),
-     ("support_centre_xy_m", 1), ("stability_margin_m", -1), ("fell", -1)]
+     ("support_centre_xy_m", 1), ("stability_margin_m", -1), ("fell", -1),
+     ("emulator_busy_us", -1), ("command_latency_us", -1)]
 )  # fmt: skip
 _CTRL = FieldSpec(
     [("cycle", -1), ("compute_us", -1), ("roll_est_rad", -1), ("pitch_est_rad", -1),
@@ -215,10 +308,20 @@ _CTRL = FieldSpec(
 )  # fmt: skip
 _EMU = FieldSpec(
     [("t_s", -1), ("t_wall_ns", -1), ("deadline_misses", -1), ("commands_timed_out", -1),
-     ("commands_late", -1), ("frames_rejected", -1), ("frames_lost", -1)]
+     ("commands_late", -1), ("frames_rejected", -1), ("frames_lost", -1),
+     ("emulator_busy_us", -1), ("command_latency_us", -1)]
 )  # fmt: skip
 _FRAMES = FieldSpec([("cycle", -1)])
 _HEARTBEAT = np.frombuffer(b'"compute_time_us":', dtype=np.uint8).copy()  # in CTRL_HEARTBEAT
+
+
+def _publish_times(buf: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """publish_time (ns) of the messages whose data starts at buf[start]: the header's last
+    8 bytes (little-endian)."""
+    if not len(start):
+        return np.zeros(0, dtype=np.int64)
+    idx = np.asarray(start, dtype=np.int64)[:, None] - 8 + np.arange(8)
+    return np.ascontiguousarray(buf[idx]).view("<u8").ravel().astype(np.int64)
 
 
 def _read(spec: FieldSpec, block: Block, start: np.ndarray, end: np.ndarray):
@@ -273,6 +376,7 @@ class _Pass:
         self.pending: dict[str, list] = {"/truth": [], "/controller": []}
         self.n_pending = {"/truth": 0, "/controller": 0}
         self.heartbeat = None
+        self.sync_last = (-2, 0)  # cycle, SYNC time (ns) of the last /truth message
 
     def start(self, t_ns: int) -> None:
         from canlink.busload import classic_frame_bits, fd_frame_bits
@@ -289,6 +393,7 @@ class _Pass:
             for n in range(9):
                 self.lut[n] = classic_frame_bits(n) / c.nominal_bitrate
         self.joint_names = list(c.bus_joints)
+        self.an.cycle_us = c.cycle_s * 1e6
 
     # -- batching of the 1 kHz channels -------------------------------------------------
     def queue(self, topic: str, cols, block: Block | None = None, idx=None) -> None:
@@ -317,6 +422,26 @@ class _Pass:
         have = have.astype(float)
         cols = np.column_stack([f.icol("cycle"), f.f[:, 1:10], f.col("fell"), have])
         self.queue("/truth", cols, block, (start, end))
+        # the robot node's timing (whole run, fallen or not, as hil/metrics.py); absent in
+        # logs before it was recorded
+        an = self.an
+        an.busy.add_many(f.col("emulator_busy_us"))
+        an.latency.add_many(f.col("command_latency_us"))
+        # /truth's publish times are SYNC times (hil/recording/schemas.py FORMAT_METADATA;
+        # the file's metadata is read before its chunks)
+        if self.reader.metadata.get("format", {}).get("truth_publish_time") == "sync":
+            self._periods(f.icol("cycle"), _publish_times(block.buf, start), f.col("t_s"))
+
+    def _periods(self, cyc: np.ndarray, t_ns: np.ndarray, t_s: np.ndarray) -> None:
+        """SYNC periods (us) of consecutive cycles from the SYNC times (ns) of /truth; a gap
+        (a dropped batch, the next run's files) starts afresh."""
+        cyc = np.concatenate([[self.sync_last[0]], cyc])
+        t_ns = np.concatenate([[self.sync_last[1]], t_ns])
+        ok = np.diff(cyc) == 1
+        per = np.diff(t_ns)[ok] / 1000.0
+        self.sync_last = (int(cyc[-1]), int(t_ns[-1]))
+        self.an.sync_period.add_many(per)
+        self.an.period_time.columns(t_s[ok], per)
 
     def truth(self, a: np.ndarray, parts) -> None:
         n = len(a)
@@ -446,6 +571,9 @@ class _Pass:
             if f.has(name)[-1]:
                 last[name] = int(f.icol(name)[-1])
         self.emu_last = last
+        # the closing message: the last cycle's work and latency (no /truth carries them)
+        self.an.busy.add_many(f.col("emulator_busy_us"))
+        self.an.latency.add_many(f.col("command_latency_us"))
         self.an.misses.columns(f.col("t_s"), f.col("deadline_misses"),
                                f.col("commands_timed_out"), f.col("commands_late"))  # fmt: skip
 
@@ -559,6 +687,10 @@ def _finish(an: Analysis, st: _Pass, reader: LogReader) -> Analysis:
         "cycle_time_p50_us": an.compute.percentile(50),
         "cycle_time_p99_us": an.compute.percentile(99),
         "deadline_misses": el.get("deadline_misses", 0),
+        **_timing(an),
+        "commands_late": el.get("commands_late", 0),
+        "commands_timed_out": el.get("commands_timed_out", 0),
+        **_stats("sync_period", an.sync_period),
         "frames_lost": el.get("frames_lost", 0) + cl[0],
         "frames_rejected": el.get("frames_rejected", 0) + cl[1],
         "bus_load_pct": None,
@@ -584,6 +716,19 @@ def _finish(an: Analysis, st: _Pass, reader: LogReader) -> Analysis:
         out["bus_load_pct"] = round(float(canlink.bus_load(st.contract).total_pct), 2)
     an.summary = out
     return an
+
+
+def _stats(name: str, h: ComputeHistogram) -> dict:
+    """{name}_p50_us, _p99_us, _max_us as hil/metrics.py gives them (0.1 us; None if no value
+    is logged: a log from before the timing was recorded)."""
+    qs = (("p50", 50.0), ("p99", 99.0), ("max", 100.0))
+    return {
+        f"{name}_{q}_us": None if (v := h.percentile(p)) is None else round(v, 1) for q, p in qs
+    }
+
+
+def _timing(an: Analysis) -> dict:
+    return {**_stats("emulator_busy", an.busy), **_stats("command_latency", an.latency)}
 
 
 @functools.lru_cache(maxsize=256)

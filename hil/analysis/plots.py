@@ -146,7 +146,10 @@ def _plot_all(an: Analysis, out_dir: str, plt) -> dict[str, str]:
         ax.grid(alpha=0.3)
     save(fig, "cycle_time")
 
-    # 5. bus load and frame loss
+    # 5. the robot node's timing: SYNC period jitter, over time, work and command latency
+    _timing_plot(an, plt, save)
+
+    # 6. bus load and frame loss
     fig, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
     ld = an.load.array()
     if len(ld):
@@ -171,3 +174,124 @@ def _plot_all(an: Analysis, out_dir: str, plt) -> dict[str, str]:
         ax.grid(alpha=0.3)
     save(fig, "bus")
     return out
+
+
+#: Jitter axes are linear within +-LINTHRESH_US of zero and logarithmic beyond (symlog): the
+#: microseconds of a real-time run and the milliseconds of a stall on one axis.
+LINTHRESH_US = 100.0
+
+
+def _us(x: float, _pos=None) -> str:
+    a = abs(x)
+    for div, unit in ((1e6, "M"), (1e3, "k")):
+        if a >= div:
+            return f"{x / div:g}{unit}"
+    return f"{x:g}"
+
+
+def _symlog_axis(ax, which: str, lo: float, hi: float) -> None:
+    """A symlog axis with ticks at 0, +-LINTHRESH_US / 2 and the decades from LINTHRESH_US."""
+    from matplotlib.ticker import FuncFormatter, NullLocator
+
+    getattr(ax, f"set_{which}scale")("symlog", linthresh=LINTHRESH_US)
+    ticks = [0.0, LINTHRESH_US / 2, -LINTHRESH_US / 2]
+    d = LINTHRESH_US
+    while d <= max(abs(lo), abs(hi)):
+        ticks += [d, -d]
+        d *= 10
+    axis = getattr(ax, f"{which}axis")
+    lo, hi = min(lo, 0.0), max(hi, 0.0)
+    axis.set_ticks(sorted(t for t in ticks if lo <= t <= hi))  # inside: no view expansion
+    axis.set_major_formatter(FuncFormatter(_us))
+    axis.set_minor_locator(NullLocator())
+
+
+def _symlog_edges(lo: float, hi: float) -> np.ndarray:
+    """Histogram bin edges covering [lo, hi] (us): 1 us wide within +-LINTHRESH_US, 20 per
+    decade beyond."""
+    lin = np.arange(-LINTHRESH_US, LINTHRESH_US + 0.5, 1.0)
+    out = [lin]
+    top = max(abs(lo), abs(hi), LINTHRESH_US)
+    if top > LINTHRESH_US:
+        n = int(np.ceil(20 * np.log10(top / LINTHRESH_US))) + 1
+        tail = LINTHRESH_US * np.logspace(0, n / 20, n + 1)[1:]
+        if hi > LINTHRESH_US:
+            out.append(tail[: int(np.searchsorted(tail, hi)) + 1])
+        if lo < -LINTHRESH_US:
+            out.insert(0, -tail[: int(np.searchsorted(tail, -lo)) + 1][::-1])
+    e = np.concatenate(out)
+    first = max(int(np.searchsorted(e, lo, side="right")) - 1, 0)
+    last = min(int(np.searchsorted(e, hi, side="left")), len(e) - 1)
+    return e[first : max(last, first + 1) + 1]
+
+
+def _timing_plot(an: Analysis, plt, save) -> None:
+    cyc = an.cycle_us
+    fig = plt.figure(figsize=(10, 7.5))
+    gs = fig.add_gridspec(2, 2)
+    ax_h, ax_w, ax_t = (
+        fig.add_subplot(gs[0, 0]),
+        fig.add_subplot(gs[0, 1]),
+        fig.add_subplot(gs[1, :]),
+    )
+    v, c = an.sync_period.values()
+    if v.size:
+        x = v - cyc
+        edges = _symlog_edges(float(x.min()), float(x.max()))
+        h, _ = np.histogram(x, bins=edges, weights=c)
+        ax_h.stairs(h, edges, fill=True, color="C0")
+        _symlog_axis(ax_h, "x", float(edges[0]), float(edges[-1]))
+        ax_h.set_xlim(edges[0], edges[-1])
+        ax_h.set_yscale("log")
+        for q, col in ((50, "g"), (99, "r"), (100, "k")):
+            p = an.sync_period.percentile(q)
+            lab = "max" if q == 100 else f"p{q}"
+            ax_h.axvline(p - cyc, color=col, lw=1, ls="--", label=f"{lab} {p - cyc:+.1f} us")
+        ax_h.legend(fontsize=8)
+    else:
+        _empty(ax_h, "SYNC periods")
+    ax_h.set_xlabel(f"SYNC period - cycle period ({cyc:.0f} us), us")
+    ax_h.set_ylabel("periods")
+    ax_h.set_title("SYNC period jitter")
+    drew = False
+    for hist, name, col in ((an.busy, "robot work", "C1"), (an.latency, "command latency", "C2")):
+        v, c = hist.values()
+        if not v.size:
+            continue
+        lo, hi = max(float(v.min()), 1.0), max(float(v.max()), 2.0)
+        edges = np.geomspace(lo, hi, max(2, int(40 * np.log10(hi / lo)) + 2))
+        h, _ = np.histogram(np.clip(v, lo, hi), bins=edges, weights=c)
+        p99 = hist.percentile(99)
+        ax_w.stairs(h, edges, color=col, lw=1.2, label=f"{name} (p99 {p99:.0f} us)")
+        drew = True
+    if drew:
+        ax_w.axvline(cyc, color="r", lw=1, ls="--", label=f"cycle period {cyc:.0f} us")
+        ax_w.set_xscale("log")
+        ax_w.set_yscale("log")
+        ax_w.legend(fontsize=8)
+    else:
+        _empty(ax_w, "robot work or command latency")
+    ax_w.set_xlabel("us after SYNC(k) (work: until the next sensors are ready)")
+    ax_w.set_ylabel("cycles")
+    ax_w.set_title("Robot work and command latency")
+    e = an.period_time.array()
+    if len(e):
+        t = e[:, 0]
+        if an.period_time.width > 1:
+            ax_t.fill_between(t, e[:, 1] - cyc, e[:, 2] - cyc, step="post", color="C0",
+                              alpha=0.35, lw=0,
+                              label=f"min..max of {an.period_time.width} periods")  # fmt: skip
+            ax_t.step(t, e[:, 3] - cyc, where="post", color="C0", lw=0.8, label="mean")
+        else:
+            ax_t.plot(t, e[:, 3] - cyc, "C0-", lw=0.6, label="each period")
+        ax_t.axhline(0, color="k", lw=0.6)
+        _symlog_axis(ax_t, "y", float(np.min(e[:, 1]) - cyc), float(np.max(e[:, 2]) - cyc))
+        ax_t.legend(fontsize=8, loc="upper right")
+    else:
+        _empty(ax_t, "SYNC periods")
+    ax_t.set_xlabel("simulated time (s)")
+    ax_t.set_ylabel("SYNC period - cycle (us)")
+    ax_t.set_title("SYNC period over the run")
+    for ax in (ax_h, ax_w, ax_t):
+        ax.grid(alpha=0.3)
+    save(fig, "sync_period")

@@ -14,6 +14,15 @@ table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 8px;text-
 img{max-width:100%;border:1px solid #eee;margin:6px 0}.warn{color:#b00}"""
 
 
+_CAPTIONS = {
+    "sync_period": "The robot node's clock: the spacing of its SYNC frames against the cycle "
+    "period (real time: the timer's jitter and the robot's overruns; lockstep: the pace of the "
+    "two nodes), the robot's work per cycle and the latency of the controller's answer, both "
+    "from SYNC(k). An answer later than the next SYNC is a deadline miss in real time. Axes are "
+    "linear within +-100 us and logarithmic beyond.",
+}
+
+
 def _table(rows) -> str:
     body = "".join(
         f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(str(v))}</td></tr>" for k, v in rows
@@ -36,12 +45,15 @@ def write_html(an: Analysis, plots: dict[str, str], path: str, reader) -> None:
         "com_xy": "CoM projection, XY trace",
         "joints": "Joint targets and positions",
         "cycle_time": "Cycle time and deadline misses",
+        "sync_period": "SYNC period jitter, robot work and command latency",
         "bus": "Bus load and frame loss",
     }
     for name, p in plots.items():
         with open(p, "rb") as f:
             b64 = base64.b64encode(f.read()).decode()
         parts.append(f"<h2>{html.escape(titles.get(name, name))}</h2>")
+        if name in _CAPTIONS:
+            parts.append(f"<p>{html.escape(_CAPTIONS[name])}</p>")
         parts.append(f"<img alt='{name}' src='data:image/png;base64,{b64}'>")
     parts.append(f"<h2>Events ({an.n_events})</h2>")
     if an.events:

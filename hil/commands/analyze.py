@@ -15,8 +15,11 @@ EXAMPLES = """examples:
   hil analyze logs/run.mcap --out /tmp/report --json         # one JSON object on stdout
   hil analyze logs/long.mcap logs/long.001.mcap logs/long.002.mcap   # a rolled-over log
 
-Writes summary.json (the keys of `hil run --json`, recomputed from the log), slope.png,
-com_time.png, com_xy.png, joints.png, cycle_time.png, bus.png and report.html (self-contained).
+Writes summary.json (the keys of `hil run --json`, recomputed from the log: deadline misses,
+late commands, the SYNC period, robot work and command latency p50/p99/max included), slope.png,
+com_time.png, com_xy.png, joints.png, cycle_time.png, sync_period.png (SYNC period jitter),
+bus.png and report.html (self-contained). Logs recorded before the timing was logged analyse
+too: those keys are null.
 A log cut short (killed run, full disk) is analysed up to its last complete chunk and the
 recovery is reported; a file that is not MCAP is refused with one line (exit 2).
 """

@@ -174,19 +174,20 @@ def _finite(vals) -> bool:
     return all(v - v == 0.0 for v in vals)
 
 
-#: Timing fields of /truth (the period that ended at the cycle's SYNC) and of the closing
-#: /emulator message (the last cycle's), from the seconds the tap records; 0.1 us resolution.
-TIMING_KEYS = ("sync_period_us", "emulator_busy_us", "command_latency_us")
-CLOSING_TIMING_KEYS = ("emulator_busy_us", "command_latency_us")
+#: Timing fields of /truth (of the previous cycle: its work and its command's latency are
+#: known at this cycle's tick) and of the closing /emulator message (the last cycle's), from the
+#: seconds the tap records, in whole microseconds: at 0.1 us they cost 3.7 B per cycle more
+#: (docs/logging.md). The SYNC times themselves are the publish times (ns).
+TIMING_KEYS = ("emulator_busy_us", "command_latency_us")
 
 
-def _timing_text(keys, seconds) -> str:
-    """',"key":value' for each finite value (in us, 0.1 us); a value not known is left out."""
+def _timing_text(seconds) -> str:
+    """',"key":value' for each finite value (integer us); a value not known is left out."""
     out = ""
-    for key, x in zip(keys, seconds, strict=True):
-        us = round(float(x) * 1e6, 1)
+    for key, x in zip(TIMING_KEYS, seconds, strict=True):
+        us = float(x) * 1e6
         if us - us == 0.0:
-            out += f',"{key}":{us!r}'
+            out += f',"{key}":{round(us)}'
     return out
 
 
@@ -295,7 +296,7 @@ class Encoder:
             _, k, t_wall, t_s, roll, pitch, droll, dpitch, com, feet, c, cmd_ok, hold,
             dmiss, timeouts, late, clamped, rejected_cmd, frames_rej, frames_lost,
         ) = rec[:20]  # fmt: skip
-        timing = _timing_text(TIMING_KEYS, rec[20]) if len(rec) > 20 else ""
+        timing = _timing_text(rec[20][1:]) if len(rec) > 20 else ""
         t = self.t(k)
         feet = np.asarray(feet, dtype=float).reshape(-1, 3).tolist()
         if self._foot0 is None:
@@ -350,7 +351,7 @@ class Encoder:
             }
             text += "," + _json(extra).decode()[1:-1]
             truth.update(extra)
-        t_wall -= t_wall % 1000
+        # publish_time: when SYNC(k) went out, to the ns (the analysis differences it)
         self.w.write_raw("/truth", t, (text + "}").encode(), t_wall)
         self.counts["truth"] += 1
         if c is not None and self.scene is not None and k % self.scene_every == 0:
@@ -360,8 +361,9 @@ class Encoder:
                       q_rad=q, com_world_m=com)  # fmt: skip
             st["com_proj_world_m"] = [com[0], com[1], -(n[0] * com[0] + n[1] * com[1]) / n[2]]
             tf, scene = self.scene.build(t, st)
-            self.w.write_raw("/tf", t, _json(tf), t_wall)
-            self.w.write_raw("/scene", t, _json(scene), t_wall)
+            t_us = t_wall - t_wall % 1000
+            self.w.write_raw("/tf", t, _json(tf), t_us)
+            self.w.write_raw("/scene", t, _json(scene), t_us)
         cur = (dmiss, timeouts, late, clamped, rejected_cmd, frames_rej, frames_lost, hold)
         self._counters(k, t, t_s, t_wall, cmd_ok, cur, k % EMULATOR_EVERY == 0)
         self._last_t_s = t_s
@@ -373,9 +375,8 @@ class Encoder:
         """The emulator's closing record ("T"): the counters after its last period and drain,
         and the last cycle's work and command latency (in no /truth message)."""
         _, k, t_wall, cmd_ok, hold, *counters, timing = rec
-        t_wall -= t_wall % 1000
         cur = (*counters, hold)
-        extra = _timing_text(CLOSING_TIMING_KEYS, timing)
+        extra = _timing_text(timing)
         self._counters(k, self.t(k), self._last_t_s, t_wall, cmd_ok, cur, True, extra)
 
     def _counters(self, k, t, t_s, t_wall, cmd_ok, cur, due, extra="") -> None:

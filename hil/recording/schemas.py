@@ -108,10 +108,7 @@ GROUND_TRUTH = _obj(
         "base_quat_xyzw": _arr(NUM, 4, "WAIST frame orientation, world"),
         "foot_contact": _arr(BOOL, 2, "right, left foot touches the ramp"),
         "foot_slip_m": _d(NUM, "largest horizontal foot displacement since cycle 0, ramp frame"),
-        # the robot node's timing of the period that ended at this cycle's SYNC (cycle - 1)
-        "sync_period_us": _d(
-            NUM, "SYNC(cycle) - SYNC(cycle - 1), us (monotonic clock; absent at cycle 0)"
-        ),
+        # the robot node's timing of the previous cycle (known at this cycle's tick)
         "emulator_busy_us": _d(
             NUM, "robot work of cycle - 1: SYNC(cycle - 1) to the sensors of this cycle ready, us"
         ),
@@ -126,10 +123,10 @@ GROUND_TRUTH = _obj(
     required=("cycle",),
     title="hil.GroundTruth",
     desc="Simulator ground truth of one cycle (never on the robot's bus), with the robot "
-    "node's timing of the period that ended at its SYNC (one record late: cycle - 1's work and "
+    "node's timing of the previous cycle (one record late: cycle - 1's work and command "
     "latency are known at this cycle's tick). Contact-derived fields, base pose and q_rad are "
     "present every 10th cycle (the emulator's trace rate). publish_time: when SYNC(cycle) went "
-    "out (monotonic clock shifted to the epoch once, us resolution)",
+    "out, ns (monotonic clock shifted to the epoch once: differences are SYNC periods)",
 )
 
 EMU_FIELDS = ("cycle", "t_s", "t_wall_ns", "command_ok", "servo_hold", "deadline_misses",
@@ -139,7 +136,9 @@ EMULATOR = _obj(
     {
         "cycle": INT,
         "t_s": NUM,
-        "t_wall_ns": INT,
+        "t_wall_ns": _d(
+            INT, "when SYNC(cycle) went out, ns (monotonic clock shifted to the epoch once)"
+        ),
         "command_ok": _d(BOOL, "the command of this cycle arrived in time"),
         "servo_hold": BOOL,
         "deadline_misses": _d(INT, "running total"),
@@ -160,8 +159,7 @@ EMULATOR = _obj(
     title="hil.EmulatorCycle",
     desc="The robot node's counters: written when any value changes, else every 100 cycles, "
     "and once at the end (the closing message: the totals after the last period and the drain "
-    "of late frames). t_wall_ns: when SYNC(cycle) went out (monotonic clock shifted to the epoch "
-    "once, us resolution)",
+    "of late frames)",
 )
 
 CONTROLLER = _obj(
@@ -252,6 +250,11 @@ def signals_schema(db, profile: str) -> tuple[str, dict]:
 #: Version of the log layout, in the `format` metadata record. 1: the first recorder (nulls,
 #: arrays of arrays, no message indexes); 2: the layout the Foxglove/Lichtblick apps read.
 FORMAT_VERSION = 2
+#: The `format` metadata record. `truth_publish_time: sync`: /truth's publish_time (and
+#: /emulator's t_wall_ns) is when SYNC(cycle) went out, in ns, on one clock (the monotonic one
+#: shifted to the epoch once), so its differences are the SYNC periods. Logs without it
+#: (earlier recorders) have there the wall time the robot's cycle hook ran, to the us.
+FORMAT_METADATA = {"version": str(FORMAT_VERSION), "truth_publish_time": "sync"}
 
 
 def encode(schema: dict) -> bytes:

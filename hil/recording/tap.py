@@ -9,7 +9,7 @@ echoes a node's own frames back; those are the frames already noted at send).
 Record tuples (first item is the kind):
   ("F", t_wall_ns, arbitration_id, data bytes, is_fd, bitrate_switch, dir 0 tx / 1 rx)
   ("E", cycle, t_sync_ns, truth fields..., contact tuple or None, command_ok, hold, counters,
-        (sync_period_s, busy_s, latency_s) of the period that ended at SYNC(cycle))
+        (busy_s, latency_s) of cycle - 1, known at this tick)
   ("T", last cycle, t_sync_ns, command_ok, hold, counters, (busy_s, latency_s) of it): once, at
         close, after the node's last period and its drain (what no "E" record can know)
   ("C", cycle, t_wall_ns, compute_us, state, flags, roll, pitch, target_xy, com_xy, q_cmd,
@@ -126,10 +126,9 @@ def emulator_hook(node, tel: Telemetry):
 
     Timing (read from the node's own per-cycle lists, docs/logging.md): the record's time is
     when SYNC(k) went out, on the monotonic clock (``perf_counter``) shifted once to the epoch,
-    so record times difference exactly; the record carries the period that ended at SYNC(k):
-    SYNC(k) - SYNC(k-1), the robot's work of cycle k-1 and the latency of the answer to
-    SYNC(k-1) (known only at tick k, hence one record late). The last cycle's work and latency
-    go in the closing "T" record.
+    so record times difference exactly into SYNC periods; the record carries the robot's work
+    of cycle k-1 and the latency of the answer to SYNC(k-1) (known only at tick k, hence one
+    record late). The last cycle's work and latency go in the closing "T" record.
     """
     stats, rx, servos = node.stats, node.rx.stats, node.servos
     every = max(1, int(getattr(node.trace, "contact_every", 1)))
@@ -154,9 +153,7 @@ def emulator_hook(node, tel: Telemetry):
                 np.array(truth.q_rad, dtype=float),
             )
         i = len(sync) - 1  # this cycle's index in the node's lists
-        t_sync = sync[i]
         timing = (
-            t_sync - sync[i - 1] if i else nan,
             busy[i - 1] if 0 < i <= len(busy) else nan,
             latency[i - 1] if 0 < i <= len(latency) else nan,
         )
@@ -165,7 +162,7 @@ def emulator_hook(node, tel: Telemetry):
             (
                 "E",
                 k,
-                off_ns + round(t_sync * 1e9),
+                off_ns + round(sync[i] * 1e9),
                 truth.t_s,
                 truth.ramp_roll_rad,
                 truth.ramp_pitch_rad,

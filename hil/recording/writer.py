@@ -185,7 +185,7 @@ class LogWriter:
                 self._w.add_attachment(now, now, name, media, data)
             for name, data in self.metadata.items():
                 self._w.add_metadata(name, data)
-            self._w.add_metadata("format", {"version": str(S.FORMAT_VERSION)})
+            self._w.add_metadata("format", dict(S.FORMAT_METADATA))
             self._f.flush()
         except OSError as exc:
             raise _fail(path, exc) from None
