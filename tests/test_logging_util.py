@@ -59,8 +59,10 @@ def write_synthetic(path, cycles: int = 300, seed: int = 0, fell_at: int | None 
                     "trunk tilt > 45 deg" if fell else "", np.array([0.0, 0.0, 0.35]),
                     np.array([0.0, 0.0, 0.0, 1.0]), q / 11975.0)  # fmt: skip
         feet = np.array([[0.0, -0.05, 0.0], [1e-5 * k, 0.05, 0.0]])
+        # the robot's work and command latency of cycle k - 1 (s), as hil/recording/tap.py
+        timing = (float("nan"),) * 2 if k == 0 else ((400 + k % 13) * 1e-6, (600 + k % 17) * 1e-6)
         truth = ("E", k, wall + k * 10**6, t, roll, pitch, 0.1, -0.05, com, feet, cont, True,
-                 False, k // 100, 0, 0, 0, 0, 0, 0)  # fmt: skip
+                 False, k // 100, 0, 0, 0, 0, 0, 0, timing)  # fmt: skip
         fed["truth"].append(truth)
         enc.handle(truth)
         est = (roll + 0.001, pitch - 0.002, 0.1, -0.05, 1e-3, 1e-3, np.zeros(3), True, False,

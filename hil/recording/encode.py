@@ -296,7 +296,7 @@ class Encoder:
             _, k, t_wall, t_s, roll, pitch, droll, dpitch, com, feet, c, cmd_ok, hold,
             dmiss, timeouts, late, clamped, rejected_cmd, frames_rej, frames_lost,
         ) = rec[:20]  # fmt: skip
-        timing = _timing_text(rec[20][1:]) if len(rec) > 20 else ""
+        timing = _timing_text(rec[20]) if len(rec) > 20 else ""
         t = self.t(k)
         feet = np.asarray(feet, dtype=float).reshape(-1, 3).tolist()
         if self._foot0 is None:
