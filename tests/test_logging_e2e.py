@@ -42,8 +42,14 @@ def test_run_log_reproduces_the_run_summary(run_log):
     got = analyse(open_log(log)).summary
     assert summary["slope_error_rms_deg"] is not None  # the run is past the warm-up
     for key in ("fell", "sim_time_s", "deadline_misses", "frames_lost", "frames_rejected",
-                "bus_load_pct"):  # fmt: skip
+                "bus_load_pct", "commands_late", "commands_timed_out"):  # fmt: skip
         assert got[key] == summary[key], key
+    # the robot node's timing: one clock; the log keeps SYNC times to the ns, work and latency
+    # to 1 us (tests/test_analysis_timing.py: real time, synthetic logs)
+    for name in ("sync_period", "emulator_busy", "command_latency"):
+        for q in ("p50", "p99", "max"):
+            key = f"{name}_{q}_us"
+            assert summary[key] is not None and got[key] == pytest.approx(summary[key], abs=1.0)
     for key, tol in (("com_error_rms_mm", 2e-3), ("com_error_max_mm", 2e-3),
                      ("stability_margin_min_mm", 2e-3), ("foot_slip_max_mm", 2e-3),
                      ("cycle_time_p50_us", 0.06), ("cycle_time_p99_us", 0.1),

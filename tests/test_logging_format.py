@@ -134,9 +134,13 @@ def test_old_and_new_logs_export_the_same_columns(tmp_path, synth):
         out = tmp_path / tag
         assert hil_main(["export", str(log), "--format", "csv", "--out", str(out)]) == 0
         heads[tag] = {t: next(csv.reader(open(out / f"{t}.csv"))) for t in ("truth", "estimator")}
+    # the robot node's timing exists only in logs recorded since (tests/test_analysis_timing.py)
+    timing = ("t_sync_ns", "emulator_busy_us", "command_latency_us")
+    assert set(timing) <= set(heads["new"]["truth"])
     for table in ("truth", "estimator"):
         # polygons differ in vertex count between the two runs; every other column is the same
-        old, new = ([c for c in heads[k][table] if "polygon" not in c] for k in ("old", "new"))
+        old, new = ([c for c in heads[k][table] if "polygon" not in c and c not in timing]
+                    for k in ("old", "new"))  # fmt: skip
         assert old == new, table
     assert "P_48" in heads["old"]["estimator"] and "P_shape_1" in heads["old"]["estimator"]
     assert "support_polygon_xy_m_0_x" in heads["old"]["truth"]

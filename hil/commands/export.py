@@ -105,21 +105,38 @@ class _Tables:
         return sorted(str(s.path) for s in self.sinks.values())
 
 
+def _columns(rows: list[dict]) -> list[str]:
+    """The keys of `rows` in first-seen order (a field left out of the first rows, such as
+    /truth's timing of the cycle before cycle 0, still gets its column)."""
+    return list(dict.fromkeys(k for r in rows for k in r))
+
+
 class _CsvSink:
+    HEAD_ROWS = 1000  # rows read before the header is written (its columns)
+
     def __init__(self, path: Path) -> None:
         self.path = path
         self.f = open(path, "w", newline="")
         self.w = None
-        self.cols: list[str] = []
+        self.head: list[dict] = []
 
     def add(self, row: dict) -> None:
         if self.w is None:
-            self.cols = list(row)
-            self.w = csv.DictWriter(self.f, fieldnames=self.cols, extrasaction="ignore")
-            self.w.writeheader()
+            self.head.append(row)
+            if len(self.head) >= self.HEAD_ROWS:
+                self._start()
+            return
         self.w.writerow(row)
 
+    def _start(self) -> None:
+        self.w = csv.DictWriter(self.f, fieldnames=_columns(self.head), extrasaction="ignore")
+        self.w.writeheader()
+        self.w.writerows(self.head)
+        self.head = []
+
     def close(self) -> None:
+        if self.w is None:
+            self._start()
         self.f.close()
 
 
@@ -144,7 +161,7 @@ class _ParquetSink:
         if not self.buf:
             return
         if self.cols is None:
-            self.cols = list(self.buf[0])
+            self.cols = _columns(self.buf)
         cols = {c: [r.get(c) for r in self.buf] for c in self.cols}
         table = pa.table(cols) if self.writer is None else pa.table(cols, schema=self.schema)
         if self.writer is None:
@@ -176,6 +193,11 @@ def _tables(reader, out_dir: Path, fmt: str) -> list[str]:
             row = {"log_time_ns": t_ns, **flatten(data)}
             if topic == "/controller" and "t_wall_ns" not in row:
                 row = {"log_time_ns": t_ns, "t_wall_ns": t_pub, **flatten(data)}
+            elif (
+                topic == "/truth"
+                and reader.metadata.get("format", {}).get("truth_publish_time") == "sync"
+            ):  # when SYNC(cycle) went out (hil/recording/schemas.py)
+                row = {"log_time_ns": t_ns, "t_sync_ns": t_pub, **flatten(data)}
             tabs.add(TABLE_TOPICS[topic], row)
             continue
         if dec is None:  # signals at full rate: every raw frame decoded with the log's DBC
