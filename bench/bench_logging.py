@@ -165,9 +165,13 @@ def synthetic_records(sim_s: float, seed: int = 0, batch: int = 1000):
         if k % 10 == 0:
             cont = (poly, 0.04 + rng.normal(0, 1e-3), poly, (True, True), False, "",
                     np.array([0, 0, 0.35]), np.array([0, 0, 0, 1.0]), qc / 11975.0)  # fmt: skip
+        # SYNC time (ns) with a few us of jitter; the robot's work and the command latency of
+        # the previous cycle (s), as hil/recording/tap.py records them
+        timing = (float("nan"),) * 2 if k == 0 else (
+            (600 + rng.normal(0, 30)) * 1e-6, (800 + rng.normal(0, 50)) * 1e-6)  # fmt: skip
         out.append(("E", k, wall + k * 1_000_000 + int(rng.integers(0, 5000)), t, roll, pitch,
                     0.05, 0.02, com, rng.normal(0, 1e-5, (2, 3)), cont, True, False,
-                    0, 0, 0, 0, 0, 0, 0))  # fmt: skip
+                    0, 0, 0, 0, 0, 0, 0, timing))  # fmt: skip
         e = None
         if k % 10 == 0:  # hil/recording/tap.py: the estimator's state every 10th cycle
             e = (roll, pitch, 0.05, 0.02, 1e-3, 1e-3, rng.normal(0, 1e-4, 3), True, False,
