@@ -18,7 +18,7 @@ import pytest
 from test_logging_util import BASE_NS
 
 import canlink
-from hil.analysis import analyse, open_log
+from hil.analysis import analyse, open_log, scan
 from hil.cli import main as hil_main
 from hil.recording import schemas as S
 from hil.recording.encode import Encoder
@@ -114,6 +114,12 @@ def test_log_fields_and_schemas(timed):
     pubs = {m["cycle"]: pub for pub, m in truth}
     for m in emu[:-1]:
         assert m["t_wall_ns"] == pubs[m["cycle"]]
+    # the analysis' compiled reader of publish times (scan.publish_times) reads the same
+    kernel = []
+    for block in open_log(path).chunks(["/truth"]):
+        if "/truth" in block.topics:
+            kernel += scan.publish_times(block.buf, block.topics["/truth"][1]).tolist()
+    assert kernel == [pub for pub, _ in truth]
     last = emu[-1]  # the closing message
     assert last["commands_late"] == 3 and last["emulator_busy_us"] == 20_000
     props = S.SCHEMAS["hil.GroundTruth"]["properties"]

@@ -17,7 +17,7 @@ import numpy as np
 
 from hil.analysis.compat import polygon_xy
 from hil.analysis.reader import Block, LogReader
-from hil.analysis.scan import FieldSpec, dlc_busy, first_number
+from hil.analysis.scan import FieldSpec, dlc_busy, first_number, publish_times
 from hil.metrics import SLOPE_WARMUP_S
 
 TOPICS = ("/truth", "/controller", "/emulator", "/can/frames", "/can/signals", "/events")
@@ -315,15 +315,6 @@ _FRAMES = FieldSpec([("cycle", -1)])
 _HEARTBEAT = np.frombuffer(b'"compute_time_us":', dtype=np.uint8).copy()  # in CTRL_HEARTBEAT
 
 
-def _publish_times(buf: np.ndarray, start: np.ndarray) -> np.ndarray:
-    """publish_time (ns) of the messages whose data starts at buf[start]: the header's last
-    8 bytes (little-endian)."""
-    if not len(start):
-        return np.zeros(0, dtype=np.int64)
-    idx = np.asarray(start, dtype=np.int64)[:, None] - 8 + np.arange(8)
-    return np.ascontiguousarray(buf[idx]).view("<u8").ravel().astype(np.int64)
-
-
 def _read(spec: FieldSpec, block: Block, start: np.ndarray, end: np.ndarray):
     """spec's fields of the messages block.raw[start:end]; messages the kernel flags (a number
     outside its exact fast path, a value that is not a number) are re-read with json."""
@@ -430,7 +421,7 @@ class _Pass:
         # /truth's publish times are SYNC times (hil/recording/schemas.py FORMAT_METADATA;
         # the file's metadata is read before its chunks)
         if self.reader.metadata.get("format", {}).get("truth_publish_time") == "sync":
-            self._periods(f.icol("cycle"), _publish_times(block.buf, start), f.col("t_s"))
+            self._periods(f.icol("cycle"), publish_times(block.buf, start), f.col("t_s"))
 
     def _periods(self, cyc: np.ndarray, t_ns: np.ndarray, t_s: np.ndarray) -> None:
         """SYNC periods (us) of consecutive cycles from the SYNC times (ns) of /truth; a gap

@@ -2,8 +2,8 @@
 
 `records` walks the records of one decompressed MCAP chunk; `fields` reads named numeric
 fields out of many JSON messages in one call; `dlc_busy` sums the bus time of the frames of
-/can/frames messages. A 1 h log has ~11 million messages, so nothing here runs Python code
-per message.
+/can/frames messages; `publish_times` reads the messages' publish times. A 1 h log has ~11
+million messages, so nothing here runs Python code per message.
 
 Numbers are parsed like Python's `float()` for every literal json.dumps writes: the mantissa
 and the decimal exponent are read as integers and combined with one correctly rounded
@@ -368,6 +368,16 @@ def first_number(buf, start, end, pat, out, present):
                 present[m] = 1
                 break
             i += 1
+
+
+@njit(cache=True, nogil=True)
+def publish_times(buf, start):
+    """publish_time (ns) of the messages whose data starts at buf[start[m]] (the last 8 bytes
+    of the message header, little-endian)."""
+    out = np.empty(start.size, np.int64)
+    for m in range(start.size):
+        out[m] = _u64(buf, start[m] - 8)
+    return out
 
 
 @njit(cache=True, nogil=True)
