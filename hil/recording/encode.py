@@ -176,7 +176,7 @@ def _finite(vals) -> bool:
 
 #: Timing fields of /truth (of the previous cycle: its work and its command's latency are
 #: known at this cycle's tick) and of the closing /emulator message (the last cycle's), from the
-#: seconds the tap records, in whole microseconds: at 0.1 us they cost 3.7 B per cycle more
+#: seconds the tap records, in whole microseconds: at 0.1 us they cost 2.7 B per cycle more
 #: (docs/logging.md). The SYNC times themselves are the publish times (ns).
 TIMING_KEYS = ("emulator_busy_us", "command_latency_us")
 
