@@ -12,6 +12,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -161,6 +162,52 @@ def test_logs_before_the_timing_still_analyse(tmp_path, monkeypatch, capsys):
     _timed_log(path, n=300, gap=(0, 0))
     s = analyse(open_log(path)).summary
     assert s["sync_period_p50_us"] is None and s["emulator_busy_p50_us"] is not None
+
+
+@pytest.mark.parametrize("delay", [1, 0])
+def test_tap_records_the_nodes_own_timing_one_record_late(delay):
+    """The recorder's hook against EmulatorNode's own lists, record by record (a percentile
+    comparison would not see a record carrying the wrong cycle's values)."""
+    import queue
+
+    from test_node_emulator import RAMP, Peer
+
+    from hil.recording import Telemetry, emulator_hook
+    from robot_emu.node import EmulatorConfig, EmulatorNode
+
+    spec = f"virtual:timing-tap-{os.getpid()}-{delay}"
+    peer = Peer(spec)
+    peer.start()
+    node = EmulatorNode(EmulatorConfig(bus=spec, duration_s=0.15, ramp=RAMP,
+                                       command_delay_cycles=delay))  # fmt: skip
+    q: queue.Queue = queue.Queue()
+    tel = Telemetry(q, source="emulator")
+    node.on_cycle = emulator_hook(node, tel)
+    try:
+        node.run()
+    finally:
+        tel.close()
+        node.close()
+        peer.close()
+    recs = []
+    while not q.empty():
+        item = q.get()
+        if item[0] == "B":
+            recs += item[2]
+    emu = [r for r in recs if r[0] == "E"]
+    (closing,) = [r for r in recs if r[0] == "T"]
+    n = len(node._sync_wall)
+    assert [r[1] for r in emu] == list(range(n)) and n == 150
+    t_ns = np.array([r[2] for r in emu])
+    ref_ns = np.array(node._sync_wall) * 1e9
+    assert np.abs(np.diff(t_ns) - np.diff(ref_ns)).max() < 2  # the node's clock, to the ns
+    assert abs(t_ns[0] / 1e9 - time.time()) < 60  # shifted to the epoch
+    assert all(math.isnan(x) for x in emu[0][20])  # cycle 0: no previous cycle
+    assert [r[20][0] for r in emu[1:]] == node._busy_s[: n - 1]
+    assert [r[20][1] for r in emu[1:]] == node._latency_s[: n - 1]
+    assert closing[12] == (node._busy_s[-1], node._latency_s[-1]) and closing[1] == n - 1
+    assert closing[7] == node.stats.commands_late and closing[5] == node.stats.deadline_misses
+    assert np.isfinite(node._latency_s).all()  # every command came: the values are real
 
 
 def _run(log, *extra) -> dict:
