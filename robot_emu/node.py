@@ -26,6 +26,9 @@ from robot_emu.trace import EmulatorTrace
 from robot_emu.world import SolverConfig, World, WorldConfig
 
 MODES = ("lockstep", "realtime")
+#: Real time: idle-time work (EmulatorNode._housekeeping) is done while waiting for a tick only
+#: when at least this long remains before it (s); else the trace and the world do it inline.
+HOUSEKEEPING_SLACK_S = 0.0003
 #: Cycles after which ``EmulatorNode.on_timing`` reports the timing so far (1 s at 1 kHz).
 TIMING_AFTER_CYCLES = 1000
 
@@ -157,6 +160,7 @@ class EmulatorNode:
         self._missed_in_row = 0
         self._early: canlink.CommandPacket | None = None  # pipelined: next cycle's command
         self._early_arrived_s = self._arrived_s = math.nan
+        self._status_ready: tuple[int, list] = (-1, [])  # ROBOT_STATUS encoded ahead
         #: per cycle k (perf_counter s): when SYNC(k) went out, the robot's work from there to
         #: the next sensors ready, and the arrival of the answer to SYNC(k) after it (NaN: none)
         self._sync_wall: list[float] = []
@@ -230,6 +234,7 @@ class EmulatorNode:
 
     def _wait_command(self, cycle: int, timeout_s: float) -> canlink.CommandPacket | None:
         """Lockstep: receive until the command answering ``cycle`` arrives or the timeout."""
+        self._housekeeping(cycle + 1)  # the next SYNC, in either timing
         cmd = self._early_for(cycle)
         if cmd is not None:
             return cmd
@@ -247,9 +252,20 @@ class EmulatorNode:
             elif remaining <= 0:
                 return None
 
+    def _housekeeping(self, next_cycle: int) -> None:
+        """Work that no frame needs before the tick of ``next_cycle`` (idle time): the trace's
+        contact columns, the world's (World.housekeeping), and ROBOT_STATUS of the next cycle
+        when it is due (its counters then are those before that tick's command)."""
+        self.trace.complete()
+        self.world.housekeeping()
+        if next_cycle % self.cfg.status_every == 0 and self._status_ready[0] != next_cycle:
+            self._status_ready = (next_cycle, self._status_frames(next_cycle))
+
     def _until_tick(self, cycle: int, tick_s: float) -> canlink.CommandPacket | None:
         """Real time: receive until the monotonic clock reaches ``tick_s``; the command
         answering ``cycle`` if it arrived before the tick (after it, it is late)."""
+        if tick_s - time.monotonic() > HOUSEKEEPING_SLACK_S:
+            self._housekeeping(cycle + 1)
         cmd = self._early_for(cycle)
         recv, clock, spin = self.bus.recv, time.monotonic, self.cfg.spin_s
         while True:
@@ -383,9 +399,10 @@ class EmulatorNode:
                 cmd = self._await_command(k - 1, tick0 + k * dt)
                 latency.append(self._arrived_s - sync_wall[-1])
             sync_wall.append(clock())
-            self._send(
-                frames + self._status_frames(k) if k % self.cfg.status_every == 0 else frames
-            )
+            if k % self.cfg.status_every == 0:
+                ready = self._status_ready
+                frames = frames + (ready[1] if ready[0] == k else self._status_frames(k))
+            self._send(frames)
             if not delay:  # strict lockstep: the answer to SYNC(k), applied at once
                 self._arrived_s = math.nan
                 cmd = self._await_command(k, math.inf)
@@ -479,6 +496,7 @@ class EmulatorNode:
             "commands_rejected": self.servos.rejected,
             "deadline_misses": s.deadline_misses,
             **self.timing(),
+            "truth_com_check_m": self.world.truth_com_check_m,
             "rt_scheduling": s.rt_scheduling,
             "connected": s.connected,
             "fell": s.fell,

@@ -52,6 +52,7 @@ class EmulatorTrace:
         self.contact_every = max(1, int(contact_every))
         self._centre = (_NAN, _NAN)
         self._head: tuple | None = None
+        self._pending = None  # the truth of a contact cycle whose columns are still to do
 
     def begin(self, cycle: int, truth) -> None:
         """Truth half of the row of ``cycle`` (reads the GroundTruth fields it needs)."""
@@ -62,15 +63,10 @@ class EmulatorTrace:
         f0 = self._foot0
         dx, dy, ex, ey = v[0] - f0[0], v[1] - f0[1], v[3] - f0[3], v[4] - f0[4]
         slip2 = max(dx * dx + dy * dy, ex * ex + ey * ey)
-        margin = _NAN
-        fell = False
         if cycle % self.contact_every == 0:
-            # Centre of the support: the mean of the sole corners in contact (world XY). With
-            # both feet down it is the midpoint of the sole centres, the controller's target.
-            corners = truth.sole_corners_xy_m
-            self._centre = tuple(corners.mean(axis=0).tolist()) if len(corners) else (_NAN, _NAN)
-            margin = truth.stability_margin_m
-            fell = bool(truth.fell)
+            self._pending = truth  # its contact columns: complete() (idle time) or end()
+        else:
+            self._pending = None
         com = v[6:9]
         self._head = (
             cycle,
@@ -81,16 +77,31 @@ class EmulatorTrace:
             com[0],
             com[1],
             *self._centre,
-            margin,
+            _NAN,
             math.sqrt(slip2),
-            fell,
+            False,
         )
+
+    def complete(self) -> None:
+        """The contact-derived columns of the row begun last, if it is a contact cycle (the
+        convex hull of the soles: for the robot's idle time; end() does it otherwise)."""
+        truth, self._pending = self._pending, None
+        if truth is None or self._head is None:
+            return
+        # Centre of the support: the mean of the sole corners in contact (world XY). With both
+        # feet down it is the midpoint of the sole centres, the controller's target.
+        corners = truth.sole_corners_xy_m
+        self._centre = tuple(corners.mean(axis=0).tolist()) if len(corners) else (_NAN, _NAN)
+        h = self._head
+        self._head = (*h[:9], *self._centre, truth.stability_margin_m, h[12], bool(truth.fell))
 
     def end(self, command_ok: bool, hold: bool, wall_s: float | None = None) -> None:
         """Command half: closes the row begun last, stamped with ``wall_s`` (perf_counter s;
         default now)."""
         if self._head is None:
             raise RuntimeError("EmulatorTrace.end: no row begun")
+        if self._pending is not None:
+            self.complete()
         wall = time.perf_counter() if wall_s is None else wall_s
         self._rows.append((*self._head, command_ok, hold, wall))
         self._head = None

@@ -170,7 +170,7 @@ class GroundTruth:
         platform joints; A0 (3, 3) = Rx(roll) @ Ry(pitch), platform orientation in the world.
     com_world_m (3,): whole-body CoM: the true model's SESC (eq. 7) at PyBullet's joint
         positions and base pose, which equals sum m_i p_com_i / M over PyBullet's link CoM
-        positions to round-off (World.truth checks it every TRUTH_CHECK_EVERY steps).
+        positions to round-off (World.housekeeping checks it every TRUTH_CHECK_EVERY steps).
     com_proj_xy_m (2,): gravity (vertical) projection of the CoM, in world XY; the vertical line
         through the CoM meets the ramp plane at com_proj_world_m (3,), whose XY it equals.
     com_height_above_ramp_m: distance of the CoM from the ramp plane (along its normal).
@@ -582,6 +582,8 @@ class World:
         self._wp = self._world_params()
         self._k = 0
         self._ramp_block_start = -1
+        self._ramp_next: tuple[int, list] | None = None
+        self._check_due = False
         self._reset_pose_and_settle()
 
     # ------------------------------------------------------------------ construction
@@ -957,13 +959,31 @@ class World:
             physicsClientId=self._cid,
         )
 
+    def _ramp_block(self, b: int) -> list:
+        t = (np.arange(_RAMP_BLOCK) + b * _RAMP_BLOCK) * self.dt_s
+        return np.stack(self.ramp.evaluate(t), axis=1).tolist()
+
     def _ramp_target(self, k: int) -> tuple[float, float, float, float]:
         b = k // _RAMP_BLOCK
         if b != self._ramp_block_start:
-            t = (np.arange(_RAMP_BLOCK) + b * _RAMP_BLOCK) * self.dt_s
-            self._ramp_table = np.stack(self.ramp.evaluate(t), axis=1).tolist()
+            nxt = self._ramp_next
+            self._ramp_table = nxt[1] if nxt is not None and nxt[0] == b else self._ramp_block(b)
+            self._ramp_next = None
             self._ramp_block_start = b
         return tuple(self._ramp_table[k - b * _RAMP_BLOCK])  # type: ignore[return-value]
+
+    def housekeeping(self) -> None:
+        """Work no step needs at once, for a caller's idle time (the robot node's wait for its
+        tick): the next block of ramp targets, and the check of the true CoM against
+        PyBullet's link states when due (every TRUTH_CHECK_EVERY steps). Each costs tens of
+        microseconds; done inside a step they would lengthen that cycle."""
+        b = self._k // _RAMP_BLOCK + 1
+        if self._ramp_next is None or self._ramp_next[0] != b:
+            self._ramp_next = (b, self._ramp_block(b))
+        if self._check_due:
+            self._check_due = False
+            d = float(np.abs(self._com_world() - self.com_world_m_pybullet()).max())
+            self.truth_com_check_m = max(self.truth_com_check_m, d)
 
     @property
     def t_s(self) -> float:
@@ -1076,6 +1096,8 @@ class World:
         )
         self._v_valid = True
         self._cache = {}
+        if self._k % TRUTH_CHECK_EVERY == 0:
+            self._check_due = True
 
     def _accel_true(self) -> np.ndarray:
         """Specific force (m/s^2) at the IMU point in the IMU frame (velocity differencing)."""
@@ -1166,9 +1188,6 @@ class World:
 
     def truth(self) -> GroundTruth:
         """Ground truth after the last step: a snapshot, derived fields computed on access."""
-        if self._k % TRUTH_CHECK_EVERY == 0:
-            d = float(np.abs(self._com_world() - self.com_world_m_pybullet()).max())
-            self.truth_com_check_m = max(self.truth_com_check_m, d)
         q, qd = self._joint_states()
         n, st = self._n_movable, self._state.copy()
         model, q_pos = self._com_model, self._com_q_pos

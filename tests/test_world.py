@@ -234,3 +234,27 @@ def test_alternative_servo_and_solver_settings_run(servo, solver):
     assert s.fsr_n.sum() == pytest.approx(w.total_mass_kg * 9.81, rel=0.05)
     assert np.degrees(np.abs(tr.q_rad - Q0)).max() < 2.0
     w.close()
+
+
+@pytest.mark.parametrize("model_error", [False, True], ids=["nominal", "perturbed"])
+def test_true_com_is_pybullets_link_state_com(model_error):
+    """World.truth's CoM (the SESC of the true model on the joint states and the base pose)
+    against PyBullet's own link CoM positions after each step, on a moving ramp; the
+    housekeeping check finds the same."""
+    kw = {"mass_error": 0.1, "com_error_m": 0.005} if model_error else {}
+    w = World(WorldConfig(seed=2, ramp="sine:amp=10,period=2", **kw))
+    try:
+        q0 = w.bus_joint_positions_rad()
+        worst, coms = 0.0, []
+        for k in range(250):
+            w.set_joint_targets(q0 + 0.05 * np.sin(0.03 * k))
+            w.step()
+            coms.append(w.truth().com_world_m)
+            worst = max(worst, np.abs(coms[-1] - w.com_world_m_pybullet()).max())
+            w.housekeeping()
+        assert worst < 1e-12
+        assert 0.0 < w.truth_com_check_m < 1e-12  # the check ran (every 100 steps)
+        # and the CoM moved: a check on a still robot would prove little
+        assert np.ptp(np.array(coms), axis=0).max() > 1e-3
+    finally:
+        w.close()
