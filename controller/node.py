@@ -281,6 +281,7 @@ class ControllerNode:
             "stale_cycles": self.stats.stale_cycles,
             "hold_cycles": self.stats.hold_cycles,
             "frames_rejected": self.rx.stats.total_rejected,
+            "frames_rejected_by_reason": self.rx.stats.totals(),
             "frames_lost": self.rx.stats.total_lost,
             "cycle_time_p50_us": p(50),
             "cycle_time_p99_us": p(99),

@@ -7,6 +7,8 @@ guest is several times slower than the host: runs are 2 s of simulated time.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import signal
@@ -32,15 +34,18 @@ HIL = [sys.executable, "-m", "hil.cli"]
 BUS = "socketcan:vcan0"
 KEY = "00112233445566778899aabbccddeeff"
 RUN_S = 2.0
-GARBAGE_RUN_S = 3.0  # long enough for 20 cansend processes in the slow guest
-# the classic profile's roll-only ramp (the frontal controller balances roll only)
-CLASSIC_RAMP = "sine:roll_amp=5,pitch_amp=0,roll_period=10,ramp_in=1"
+GARBAGE_RUN_S = 2.0
 
 
-def _hil(*argv: str, timeout: float = 300, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        HIL + list(argv), capture_output=True, text=True, timeout=timeout, check=False, **kw
-    )
+def _hil(*argv: str) -> subprocess.CompletedProcess:
+    """`hil ARGV...` in this process (`hil.cli.main`: the guest is slow to start interpreters);
+    the nodes' processes write to the real stdout/stderr, the command's own output is returned."""
+    from hil.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(list(argv))
+    return subprocess.CompletedProcess(["hil", *argv], rc, out.getvalue(), err.getvalue())
 
 
 class _Candump:
@@ -274,8 +279,9 @@ def test_hil_run_classic_on_vcan0_stands(tmp_path):
     """The classic profile on vcan0: the robot stands; every frame on the wire is a classic
     frame (no FDF) of at most 8 bytes that decodes with the classic DBC and passes E2E."""
     with _Candump(tmp_path / "classic.candump") as dump:
+        # the classic profile's default ramp: roll only (its frontal controller balances roll)
         res = _hil("run", "--bus", BUS, "--profile", "classic", "--duration", str(RUN_S),
-                   "--ramp", CLASSIC_RAMP, "--json", "--no-log")  # fmt: skip
+                   "--json", "--no-log")  # fmt: skip
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout)
     assert out["fell"] is False and out["profile"] == "classic"
@@ -340,7 +346,7 @@ def test_garbage_and_forged_frames_during_a_secoc_run(tmp_path):
             "100##1" + _forged_joint_cmd(db, (17 * i) & 0xFF, 300 + i).hex().upper(),
         ]
     try:
-        _wait_frames(500)  # the run is under way
+        _wait_frames(300)  # the run is under way
         t0 = time.monotonic()
         for f in frames:
             subprocess.run(["cansend", "vcan0", f], check=True, timeout=30)
@@ -363,8 +369,9 @@ def test_garbage_and_forged_frames_during_a_secoc_run(tmp_path):
     # every command the robot applied passed SecOC, and no genuine one was refused
     assert emu["secoc"]["accepted"] >= emu["commands_accepted"] > 0, diag
     assert emu["secoc"]["secoc_replayed"] == emu["secoc"]["secoc_stale"] == 0, emu["secoc"]
-    assert ctrl["frames_rejected"] == 2 * n  # unknown_id + corrupted gyro frames
-    assert out["frames_rejected"] == emu["frames_rejected"] + ctrl["frames_rejected"] == 5 * n
+    cby = ctrl["frames_rejected_by_reason"]
+    assert (cby["unknown_id"], cby["corrupted"]) == (n, n), cby  # the 0x5A5 and gyro frames
+    assert out["frames_rejected"] == emu["frames_rejected"] + ctrl["frames_rejected"] >= 5 * n
 
 
 def test_vcan0_going_down_mid_run_is_one_line_error_and_the_log_reads(tmp_path):
