@@ -28,6 +28,7 @@ import argparse
 import contextlib
 import math
 import os
+import re
 import resource
 import shlex
 import shutil
@@ -55,6 +56,7 @@ CAN_MODULES = (
 """insmod order (dependencies first), relative to <MODULES_ROOT>/<version>/kernel/."""
 
 _GUEST_TOOLS = ("insmod", "ip")
+_ENV_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _STAGES = ("booted", "mounted", "modules", "vcan0", "running", "done")
 
 
@@ -115,8 +117,6 @@ def unavailable_reason() -> str | None:
         if shutil.which(tool, path=os.pathsep.join(("/usr/sbin", "/sbin", "/usr/bin", "/bin"))):
             continue
         return f"no {tool} for the guest ({INSTALL_HINT})"
-    if not Path("/dev/shm").is_dir():
-        return "no /dev/shm on the host (the guest kernel maps its memory from a file there)"
     return None
 
 
@@ -153,7 +153,7 @@ def _init_script(
     for k, v in env.items():
         lines.append(f"export {k}={q(v)}")
     lines += [
-        f"cd {q(str(cwd))} || fail 'error: no directory {cwd}'",
+        f"cd {q(str(cwd))} || fail {q(f'error: no directory {cwd}')}",
         "stage running",
         f"/bin/sh -c {q(command)} > {out} 2>&1 < /dev/null",
         f"echo $? > {rc}.part && mv {rc}.part {rc}",
@@ -219,6 +219,9 @@ def run_in_guest(
     venv_p = Path(venv).resolve() if venv is not None else None
     if venv_p is not None and not (venv_p / "bin").is_dir():
         raise GuestInputError(f"venv {str(venv_p)!r}: has no bin/ directory")
+    bad = [k for k in (env or {}) if not (isinstance(k, str) and _ENV_NAME.fullmatch(k))]
+    if bad:
+        raise GuestInputError(f"guest env {bad[0]!r}: accepted names [A-Za-z_][A-Za-z0-9_]*")
     reason = unavailable_reason()
     if reason is not None:
         raise GuestError(f"cannot boot a user-mode Linux guest: {reason}")

@@ -238,22 +238,8 @@ def test_hil_export_candump_replayed_by_canplayer_is_recorded_identically(fd_run
     part = tmp_path / "part.log"  # the first 200 cycles: 1420 frames
     part.write_text("\n".join(lines[:1420]) + "\n")
     rec_log = tmp_path / "rec.mcap"
-    rec = subprocess.Popen(HIL + ["record", "--bus", BUS, "--log", str(rec_log), "--quiet"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    try:
-        line = _readline(rec.stderr, 120)
-        assert "listening on" in line, line
-        # at the log's own pace (its timestamps); -t would send all at once, faster than the
-        # slow guest's receivers drain their socket buffers
-        subprocess.run(["canplayer", "-I", str(part), "vcan0=can0"], timeout=120, check=True)
-        time.sleep(1.0)
-        rec.send_signal(signal.SIGINT)
-        out, err = rec.communicate(timeout=120)
-    finally:
-        if rec.poll() is None:
-            rec.kill()
-    assert rec.returncode == 0, err
-    assert "recorded 1420 frames" in out, out
+    with _roomy_socket_buffers():
+        _record_replay(part, rec_log)
     back = tmp_path / "rec.log"
     res = _hil("export", str(rec_log), "--format", "candump", "--out", str(back))
     assert res.returncode == 0, res.stderr
@@ -264,6 +250,62 @@ def test_hil_export_candump_replayed_by_canplayer_is_recorded_identically(fd_run
     want = [key(m) for m in CanutilsLogReader(str(part))]
     got = [key(m) for m in CanutilsLogReader(str(back))]
     assert len(want) == 1420 and got == want
+
+
+@contextlib.contextmanager
+def _roomy_socket_buffers(size: int = 16 << 20):
+    """Raise net.core.rmem_default (root only, as in the guest) while the block opens sockets:
+    the slow guest's recorder may fall behind canplayer for a while, and a full socket buffer
+    drops frames (the kernel counts them; python-can never sees them)."""
+    path = Path("/proc/sys/net/core/rmem_default")
+    try:
+        old = path.read_text()
+        path.write_text(str(size))
+    except OSError:  # not root: keep the default
+        yield
+        return
+    try:
+        yield
+    finally:
+        path.write_text(old)
+
+
+def _record_replay(part: Path, rec_log: Path) -> None:
+    """`hil record` on vcan0 while `canplayer` replays `part`; Ctrl-C ends the recording."""
+    rec = subprocess.Popen(HIL + ["record", "--bus", BUS, "--log", str(rec_log), "--quiet"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        line = _readline(rec.stderr, 120)
+        assert "listening on" in line, line
+        # at the log's own pace (its timestamps); -t would send all at once, faster than the
+        # slow guest's receivers drain their socket buffers
+        subprocess.run(["canplayer", "-I", str(part), "vcan0=can0"], timeout=120, check=True)
+        _wait_idle(rec.pid)  # the recorder has drained its socket buffer
+        rec.send_signal(signal.SIGINT)
+        out, err = rec.communicate(timeout=120)
+    finally:
+        if rec.poll() is None:
+            rec.kill()
+    assert rec.returncode == 0, err
+    assert "recorded 1420 frames" in out, out
+
+
+def _wait_idle(pid: int, window_s: float = 1.5, max_s: float = 120.0) -> None:
+    """Wait until process `pid` used (almost) no CPU for `window_s`: nothing left to read."""
+    tick = os.sysconf("SC_CLK_TCK")
+
+    def cpu_ticks() -> int:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return int(fields[11]) + int(fields[12])  # utime + stime
+
+    end = time.monotonic() + max_s
+    last = cpu_ticks()
+    while time.monotonic() < end:
+        time.sleep(window_s)
+        now = cpu_ticks()
+        if now - last < 0.05 * tick:
+            return
+        last = now
 
 
 def _readline(stream, timeout_s: float) -> str:

@@ -54,6 +54,7 @@ def test_without_linux_uml_the_reason_names_the_package(monkeypatch, tmp_path):
         ({"command": "true", "timeout_s": float("inf")}, "timeout inf s"),
         ({"command": "true", "cwd": "/nonexistent/dir"}, "not a directory"),
         ({"command": "true", "venv": "/"}, "has no bin/"),
+        ({"command": "true", "env": {"A B": "1"}}, "guest env 'A B': accepted names"),
     ],
 )
 def test_bad_inputs_are_one_line_errors(kwargs, match, tmp_path):
