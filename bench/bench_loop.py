@@ -65,6 +65,19 @@ def _instant_peer(spec: str, ready, stop, result=None, rt: bool = False) -> None
     bus.shutdown()
 
 
+def _sched_state() -> tuple:
+    return os.sched_getaffinity(0), os.sched_getscheduler(0), os.sched_getparam(0)
+
+
+def _sched_restore(state: tuple) -> None:
+    cpus, policy, param = state
+    try:
+        os.sched_setscheduler(0, policy, param)
+        os.sched_setaffinity(0, cpus)
+    except OSError:
+        pass
+
+
 def bench_emulator(seconds: float, spec: str | None = None, rt: bool = False) -> dict:
     """Emulator cycle (physics + sensors + encoding + bus) in lockstep with an instant peer.
 
@@ -83,6 +96,7 @@ def bench_emulator(seconds: float, spec: str | None = None, rt: bool = False) ->
     peer = ctx.Process(target=_instant_peer, args=(spec, ready, stop, result, rt), daemon=True)
     peer.start()
     ready.wait(60)
+    saved = _sched_state()
     if rt:
         from canlink.rt import node_cpu, request_realtime
 
@@ -106,6 +120,7 @@ def bench_emulator(seconds: float, spec: str | None = None, rt: bool = False) ->
         cpu = time.thread_time() - cpu0
     finally:
         world_mod.pb = pb
+        _sched_restore(saved)  # later benches start processes: they must not inherit one CPU
     node.close()
     stop.set()
     peer_cpu = result.get(timeout=10)

@@ -65,6 +65,21 @@ def request_realtime(cpu: int | None, priority: int = 50, lock_memory: bool = Tr
     return ", ".join(notes)
 
 
+def request_cpu(cpu: int | None) -> str:
+    """Lockstep: pin to ``cpu`` only (no real-time priority); what was granted, as one line.
+
+    The two nodes of a lockstep loop wake each other every cycle, and Linux's wake-affine
+    placement then tends to put both on one core, where they take turns: measured as a 1 h
+    soak at 0.76x real time, 1.03x once pinned apart (docs/benchmarks.md)."""
+    if cpu is None:
+        return "not pinned (one CPU)"
+    try:
+        os.sched_setaffinity(0, {cpu})
+        return f"CPU {cpu}"
+    except (PermissionError, OSError, AttributeError) as exc:
+        return f"pinning refused ({type(exc).__name__})"
+
+
 def request_background(niceness: int = 10) -> str:
     """For helpers beside real-time nodes (the recorder): lower priority; what was granted."""
     try:
@@ -72,6 +87,37 @@ def request_background(niceness: int = 10) -> str:
         return f"nice +{niceness}"
     except OSError as exc:
         return f"nice refused ({type(exc).__name__})"
+
+
+class node_scheduling:
+    """Context manager for a node's loop: real time (``realtime``) or lockstep pinning for a
+    node of ``role`` ('robot', 'controller'); ``granted`` says what it got. On exit the calling
+    thread's CPU set and policy are restored, so that a node run inside another program (a
+    test, a benchmark) leaves it, and the processes it starts later, as they were."""
+
+    def __init__(self, role: str, realtime: bool) -> None:
+        self.role, self.realtime = role, realtime
+        self.granted = "not requested"
+        self._saved: tuple | None = None
+
+    def __enter__(self) -> node_scheduling:
+        try:
+            self._saved = (os.sched_getaffinity(0), os.sched_getscheduler(0), os.sched_getparam(0))
+        except (AttributeError, OSError):
+            self._saved = None
+        cpu = node_cpu(self.role)
+        self.granted = request_realtime(cpu) if self.realtime else request_cpu(cpu)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._saved is None:
+            return
+        cpus, policy, param = self._saved
+        try:
+            os.sched_setscheduler(0, policy, param)
+            os.sched_setaffinity(0, cpus)
+        except OSError:
+            pass
 
 
 class frozen_gc:

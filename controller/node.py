@@ -16,7 +16,7 @@ import can
 import numpy as np
 
 import canlink
-from canlink.rt import frozen_gc, node_cpu, request_realtime
+from canlink.rt import frozen_gc, node_scheduling
 from controller.core import (
     FLAG_STALE_SENSORS,
     STATE_HOLD,
@@ -233,9 +233,9 @@ class ControllerNode:
 
     def run(self) -> dict:
         """Serve until the robot goes quiet (idle timeout) or ``max_cycles``."""
-        if self.cfg.realtime:
-            self.stats.rt_scheduling = request_realtime(node_cpu("controller"))
-        with frozen_gc():
+        # lockstep pins to the same core as real time (canlink.rt.request_cpu)
+        with node_scheduling("controller", self.cfg.realtime) as sched, frozen_gc():
+            self.stats.rt_scheduling = sched.granted
             return self._serve()
 
     def _serve(self) -> dict:

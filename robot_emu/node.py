@@ -18,7 +18,7 @@ import can
 import numpy as np
 
 import canlink
-from canlink.rt import frozen_gc, node_cpu, request_realtime
+from canlink.rt import frozen_gc, node_scheduling
 from robot_emu import hoap3
 from robot_emu.actuators import ServoBank, ServoConfig
 from robot_emu.ramp import parse_ramp, resolve_ramp_spec
@@ -375,9 +375,9 @@ class EmulatorNode:
         (``command_delay_cycles = 0``) instead waits after SYNC(k) for the answer to k and
         applies it at once: no actuation delay, and the two nodes take turns.
         """
-        if self.cfg.mode == "realtime":
-            self.stats.rt_scheduling = request_realtime(node_cpu("robot"))
-        with frozen_gc():
+        # lockstep pins to the same core as real time (canlink.rt.request_cpu)
+        with node_scheduling("robot", self.cfg.mode == "realtime") as sched, frozen_gc():
+            self.stats.rt_scheduling = sched.granted
             return self._run(progress)
 
     def _run(self, progress: Callable[[int, int], None] | None) -> dict:

@@ -17,7 +17,13 @@ import pytest
 from can.interfaces.udp_multicast.utils import pack_message
 
 from canlink.bus import LocalUdpMulticastBus, _Packer
-from canlink.rt import frozen_gc, node_cpu, request_background, request_realtime
+from canlink.rt import (
+    frozen_gc,
+    node_cpu,
+    node_scheduling,
+    request_background,
+    request_realtime,
+)
 from hil.rtcheck import THIN_MARGIN, verdict
 
 GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
@@ -96,6 +102,27 @@ def test_realtime_requests_report_what_was_granted():
         nice = pool.apply(request_background)
     assert "SCHED_FIFO" in granted and "timer slack" in granted and "memory" in granted
     assert nice.startswith("nice")
+
+
+def _pinned_in_lockstep(role: str):
+    with node_scheduling(role, realtime=False) as sched:
+        inside = sorted(os.sched_getaffinity(0))
+    return sched.granted, inside, sorted(os.sched_getaffinity(0))
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_lockstep_nodes_are_pinned_apart_and_restored():
+    # wake-affine placement puts two nodes that wake each other on one core; lockstep pins
+    # them as real time does, and gives the CPU set back when the loop ends
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(1) as pool:
+        robot = pool.apply(_pinned_in_lockstep, ("robot",))
+        ctrl = pool.apply(_pinned_in_lockstep, ("controller",))
+    cpus = sorted(os.sched_getaffinity(0))
+    assert robot == (f"CPU {cpus[0]}", [cpus[0]], cpus)
+    assert ctrl == (f"CPU {cpus[-1]}", [cpus[-1]], cpus)
 
 
 def test_frozen_gc_freezes_and_restores():
