@@ -26,6 +26,8 @@ from robot_emu.trace import EmulatorTrace
 from robot_emu.world import SolverConfig, World, WorldConfig
 
 MODES = ("lockstep", "realtime")
+#: Real time, before the first answer: SYNC(0) and its sensors are sent again this often.
+START_RESEND_S = 0.1
 #: Real time: idle-time work (EmulatorNode._housekeeping) is done while waiting for a tick only
 #: when at least this long remains before it (s); else the trace and the world do it inline.
 HOUSEKEEPING_SLACK_S = 0.0003
@@ -304,6 +306,32 @@ class EmulatorNode:
             self._missed_in_row = 0
         return cmd
 
+    def _await_start(self, frames: list[can.Message]) -> tuple[canlink.CommandPacket | None, float]:
+        """Real time, tick 1: wait (up to the connect timeout) for the answer to SYNC(0), as
+        lockstep does, and start the clock there; (the command, how long past tick 1 it came).
+
+        Until then the world has not moved: a controller that is slow to answer its first SYNC,
+        or started a few seconds after the robot, finds the robot where it began, not leaning
+        after seconds of ramp without commands. SYNC(0) and its sensor ``frames`` are sent
+        again, unchanged, every START_RESEND_S, so that a controller started later still gets
+        them (one that saw them already drops the copy as repeated). Without an answer by the
+        timeout the robot runs on (a miss), like lockstep."""
+        cfg, stats = self.cfg, self.stats
+        tick1 = self._tick0_s + self.contract.cycle_s
+        deadline = time.monotonic() + cfg.connect_timeout_s
+        while True:
+            wait = min(START_RESEND_S, deadline - time.monotonic())
+            cmd = self._bus_call(self._wait_command, 0, max(wait, 0.0))
+            if cmd is not None or self._stop or time.monotonic() >= deadline:
+                break
+            self._send(frames)
+        if cmd is None:
+            stats.deadline_misses += 1
+        if time.monotonic() < tick1:  # in time: tick 1 stays where the clock put it
+            self._bus_call(self._until_tick, 0, tick1)
+            return cmd, 0.0
+        return cmd, time.monotonic() - tick1
+
     def _drain(self, cycle: int, quiet_s: float = 0.02, max_s: float = 0.2) -> None:
         """At the end: check and count the frames still arriving (until ``quiet_s`` without
         one, at most ``max_s``), so that the counters account for everything sent in the run."""
@@ -387,7 +415,9 @@ class EmulatorNode:
         delay = cfg.command_delay_cycles
         t0_wall = time.perf_counter()
         readings, frames, truth = self._observe(0)
-        tick0 = time.monotonic()
+        tick0 = self._tick0_s = time.monotonic()
+        start_on_answer = cfg.mode == "realtime" and cfg.connect_timeout_s > 0
+        start_frames: list[can.Message] = []
         sync_wall, busy, latency = self._sync_wall, self._busy_s, self._latency_s
         clock = time.perf_counter
         for k in range(n_cycles):
@@ -396,13 +426,21 @@ class EmulatorNode:
             cmd = None
             if delay and k > 0:  # tick k: the answer to SYNC(k-1)
                 self._arrived_s = math.nan
-                cmd = self._await_command(k - 1, tick0 + k * dt)
+                if k == 1 and start_on_answer:
+                    cmd, waited_s = self._await_start(start_frames)
+                    tick0 += waited_s  # the clock starts at the controller's first answer
+                    t0_wall += waited_s
+                    sync_wall[0] += waited_s  # nor is the wait a SYNC period
+                else:
+                    cmd = self._await_command(k - 1, tick0 + k * dt)
                 latency.append(self._arrived_s - sync_wall[-1])
             sync_wall.append(clock())
             if k % self.cfg.status_every == 0:
                 ready = self._status_ready
                 frames = frames + (ready[1] if ready[0] == k else self._status_frames(k))
             self._send(frames)
+            if k == 0:
+                start_frames = frames
             if not delay:  # strict lockstep: the answer to SYNC(k), applied at once
                 self._arrived_s = math.nan
                 cmd = self._await_command(k, math.inf)

@@ -219,3 +219,39 @@ def test_realtime_run_keeps_the_clock_and_reports_its_timing():
         assert out[key] is not None, key
     assert 990 <= out["sync_period_p50_us"] <= 1010
     assert "SCHED_FIFO" in out["rt_scheduling"]["emulator"]
+
+
+@pytest.mark.slow
+def test_realtime_clock_starts_at_the_first_answer_of_a_controller_started_later():
+    """`hil emulate --realtime` first, `hil control --realtime` later: the robot repeats
+    SYNC(0) and its sensors unchanged until the controller answers, the world still, and its
+    1 kHz clock (and the run's wall time) starts there."""
+    port = _port(4)
+    bus = f"udp_multicast:{GROUP}@{port}"
+    emu = subprocess.Popen(
+        [sys.executable, "-m", "hil.cli", "emulate", "--realtime", "--duration", "1",
+         "--no-log", "--json", "--connect-timeout", "60", "--bus", bus],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    syncs = []
+    try:
+        with can.Bus(interface="udp_multicast", channel=GROUP, port=port, fd=True) as peer:
+            deadline = time.monotonic() + 120
+            while len(syncs) < 2 and time.monotonic() < deadline:  # SYNC(0) and one copy
+                m = peer.recv(timeout=1.0)
+                if m is not None and m.arbitration_id == 0x80:
+                    syncs.append((m.timestamp, bytes(m.data)))
+        assert len(syncs) == 2, "no SYNC(0) twice from the waiting robot"
+        ctl = _hil("control", "--realtime", "--bus", bus, "--json")
+        out, err = emu.communicate(timeout=120)
+    finally:
+        emu.kill()
+    assert emu.returncode == 0, err
+    assert syncs[0][1] == syncs[1][1]  # the same frame again: SYNC(0), same counter and CRC
+    assert 0.05 < syncs[1][0] - syncs[0][0] < 1.0
+    emu_out, ctl_out = json.loads(out), json.loads(ctl.stdout)
+    assert emu_out["connected"] and not emu_out["fell"]
+    assert 0.9 < emu_out["realtime_factor"] < 1.05  # the wait is not the run's
+    assert emu_out["sync_period_max_us"] < 500e3  # nor a SYNC period
+    assert emu_out["commands_accepted"] >= 900
+    assert ctl_out["cycles"] >= 900

@@ -16,8 +16,9 @@ EXAMPLES = """examples:
   hil emulate --trace truth.npz            # keep the ground truth (never on the robot's bus)
   hil emulate --live 8765                  # serve its channels to Foxglove/Lichtblick live
 
-Start your controller (or `hil control`) on the same bus. In lockstep the robot waits up to
---connect-timeout for the first command, then up to 100 ms per cycle.
+Start your controller (or `hil control`) on the same bus, best before the robot. The robot
+waits up to --connect-timeout for the first command, the world still (in real time the 1 kHz
+clock starts at that command); then lockstep waits up to 100 ms per cycle.
 """
 
 
@@ -71,7 +72,7 @@ def register(sub) -> None:
         type=duration_arg,
         default=10.0,
         metavar="S",
-        help="lockstep: wait this long for the first command (default 10 s)",
+        help="wait this long for the first command, the world still (default 10 s)",
     )
     p.add_argument("--trace", metavar="FILE", help="write the ground-truth trace (.npz)")
     p.add_argument("--json", action="store_true", help="print a machine-readable summary")
