@@ -144,6 +144,7 @@ def run_soak(
     emu_cfg, ctrl_cfg = runner.node_configs(cfg)
     n_cycles = int(round(cfg.duration_s / contract.cycle_s))
     recorder = rec = None
+    n_kills = sum(1 for e in episodes if e.kind == "node" and e.fault == "kill")
     if log_path is not None or live is not None:
         from hil.commands.run import print_live
         from hil.recording import Recorder
@@ -160,6 +161,7 @@ def run_soak(
             rollover_min=log_rollover_min,
             seed=cfg.seed,
             live=live,
+            own_queues=1 + n_kills,  # a killed controller must not hold the robot's queue
         )
         recorder.start()
         print_live(recorder.live_url)
@@ -171,9 +173,10 @@ def run_soak(
         c = dict(ctrl_cfg)
         if any(base) and cfg.restart_warmup_s > 0:  # a restart
             c["warmup_s"] = cfg.restart_warmup_s
+        ctrl_rec = None if recorder is None else (recorder.own_queue(), recorder.failed)
         p = ctx.Process(
             target=runner._controller_main,
-            args=(c, out_dir, cell, ready, rec, inject),
+            args=(c, out_dir, cell, ready, ctrl_rec, inject),
             daemon=True,
         )
         p.start()

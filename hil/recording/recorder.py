@@ -89,7 +89,30 @@ def attachments(profile: str, urdf_path: str | None, config: dict) -> list:
     return out
 
 
-def _main(q, failed, status, path: str | None, opts: dict) -> None:
+def _merged(main_q, extra: tuple, maxsize: int):
+    """One local queue fed by a thread per producer queue (main first). A producer that is
+    killed (the soak's controller) may die holding its queue's write lock; with a queue of its
+    own that blocks nobody else, where one shared queue stalled every producer for good."""
+    import threading
+
+    local: _queue.Queue = _queue.Queue(maxsize=maxsize)
+
+    def forward(src) -> None:
+        try:
+            while True:
+                item = src.get()
+                local.put(item)
+                if item[0] == "X" and src is main_q:
+                    return
+        except Exception:  # a producer killed in mid-message: its queue ends there
+            return
+
+    for src in (main_q, *extra):
+        threading.Thread(target=forward, args=(src,), daemon=True).start()
+    return local
+
+
+def _main(q, failed, status, path: str | None, opts: dict, extra: tuple = ()) -> None:
     import canlink
     from canlink.rt import request_background
 
@@ -139,12 +162,21 @@ def _main(q, failed, status, path: str | None, opts: dict) -> None:
             scene_every=opts.get("scene_every") or 20,
         )
         dropped = {}
+        if extra:
+            q = _merged(q, extra, QUEUE_BATCHES)
+        closing = None  # with own queues: the close waits until they are drained
         while True:
             try:
-                item = q.get(timeout=1.0)
+                item = q.get(timeout=1.0 if closing is None else 0.2)
             except _queue.Empty:
-                writer.flush()
-                continue
+                if closing is None:
+                    writer.flush()
+                    continue
+                item = closing
+            else:
+                if item[0] == "X" and extra and closing is None:
+                    closing = item
+                    continue
             kind = item[0]
             if kind == "B":
                 for rec in item[2]:
@@ -223,9 +255,11 @@ class Recorder:
         scene_hz: float = 10.0,
         seed=None,
         live: tuple[str, int] | None = None,
+        own_queues: int = 0,
     ) -> None:
         """path: the MCAP log (None: no log, e.g. a live view alone); live: (host, port) of
-        the live view (hil/recording/live.py), None: none."""
+        the live view (hil/recording/live.py), None: none; own_queues: queues for producers
+        that may be killed, one each (`own_queue`), beside the shared `queue`."""
         import canlink
 
         self.path = None if path is None else preflight(path, int(expected_s * BYTES_PER_SIM_S))
@@ -235,6 +269,8 @@ class Recorder:
         cfg = {k: v for k, v in config.items()}
         self.ctx = ctx
         self.queue = ctx.Queue(maxsize=QUEUE_BATCHES)
+        self._own = [ctx.Queue(maxsize=QUEUE_BATCHES) for _ in range(own_queues)]
+        self._next_own = 0
         self.failed = ctx.Event()
         self.status = ctx.Queue()
         # the scene needs the contact-derived truth, read every CONTACT_EVERY cycles
@@ -257,12 +293,22 @@ class Recorder:
         self.result: dict | None = None
         self.error: str | None = None
 
+    def own_queue(self):
+        """A queue of its own for a producer that may be killed (one of `own_queues`, each
+        handed out once; the shared `queue` once they are used up)."""
+        if self._next_own < len(self._own):
+            self._next_own += 1
+            return self._own[self._next_own - 1]
+        return self.queue
+
     def start(self, timeout_s: float = 60.0) -> None:
         """Start the recorder process; with a live view, wait until it serves (its URL in
         `live_url`) and raise a one-line UserError if it cannot."""
         path = None if self.path is None else str(self.path)
         self.proc = self.ctx.Process(
-            target=_main, args=(self.queue, self.failed, self.status, path, self.opts), daemon=True
+            target=_main,
+            args=(self.queue, self.failed, self.status, path, self.opts, tuple(self._own)),
+            daemon=True,
         )
         self.proc.start()
         if self.live is not None:
