@@ -80,13 +80,24 @@ def request_cpu(cpu: int | None) -> str:
         return f"pinning refused ({type(exc).__name__})"
 
 
-def request_background(niceness: int = 10) -> str:
-    """For helpers beside real-time nodes (the recorder): lower priority; what was granted."""
+def request_background(niceness: int = 10, cpu: int | None = None) -> str:
+    """For helpers beside the nodes (the recorder): lower priority and, given ``cpu``, that
+    CPU only (the controller's: it leaves most of its core idle, while the robot's core is the
+    loop's bottleneck); what was granted, as one line."""
+    notes = []
     try:
         os.nice(niceness)
-        return f"nice +{niceness}"
+        notes.append(f"nice +{niceness}")
     except OSError as exc:
-        return f"nice refused ({type(exc).__name__})"
+        notes.append(f"nice refused ({type(exc).__name__})")
+    if cpu is not None:
+        try:
+            for tid in os.listdir("/proc/self/task"):  # every thread, those started already
+                os.sched_setaffinity(int(tid), {cpu})
+            notes.append(f"CPU {cpu}")
+        except (PermissionError, OSError, AttributeError) as exc:
+            notes.append(f"pinning refused ({type(exc).__name__})")
+    return ", ".join(notes)
 
 
 class node_scheduling:

@@ -100,8 +100,23 @@ def test_realtime_requests_report_what_was_granted():
     with ctx.Pool(1) as pool:  # a child process: its scheduling dies with it
         granted = pool.apply(request_realtime, (node_cpu("robot"),))
         nice = pool.apply(request_background)
+        pinned = pool.apply(_background_on, (node_cpu("controller"),))
     assert "SCHED_FIFO" in granted and "timer slack" in granted and "memory" in granted
     assert nice.startswith("nice")
+    cpu = node_cpu("controller")
+    if cpu is not None:  # the recorder beside the controller: every thread on its CPU
+        assert pinned == (f"nice +10, CPU {cpu}", [cpu], [cpu])
+
+
+def _background_on(cpu: int):
+    import threading
+
+    t = threading.Thread(target=time.sleep, args=(1.0,))
+    t.start()  # a thread that exists before the request
+    granted = request_background(cpu=cpu)
+    other = sorted(os.sched_getaffinity(t.native_id))
+    t.join()
+    return granted, sorted(os.sched_getaffinity(0)), other
 
 
 def _pinned_in_lockstep(role: str):

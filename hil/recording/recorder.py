@@ -114,10 +114,12 @@ def _merged(main_q, extra: tuple, maxsize: int):
 
 def _main(q, failed, status, path: str | None, opts: dict, extra: tuple = ()) -> None:
     import canlink
-    from canlink.rt import request_background
+    from canlink.rt import node_cpu, request_background
 
-    # Beside real-time nodes the recorder takes what they leave (it never sits in the loop)
-    request_background()
+    # Beside the nodes the recorder takes what they leave (it never sits in the loop), on the
+    # controller's core: the robot's is the loop's bottleneck (a lockstep soak ran 15 % faster
+    # so, docs/benchmarks.md)
+    request_background(cpu=node_cpu("controller"))
     from hil.errors import UserError
     from hil.recording.encode import LOG_ERROR, LOG_WARNING, Encoder
     from hil.recording.scene import SceneBuilder
