@@ -134,7 +134,7 @@ def test_solve_refuses_no_tilt_too_few_and_degenerate(short_run):
         (["--level-postures", "3"], "--external only"),
         (["--settle", "0"], "--settle"),
         (["--heldout", "0.9"], "--heldout"),
-        (["--bus", "udp_multicast:239.1.2.3@1"], "ff11"),
+        (["--bus", "udp_multicast:fe80::1@1"], "ff11"),  # not multicast: refused,
     ],
 )
 def test_bad_input_is_one_line_and_nothing_runs(tmp_path, capsys, args, needle):

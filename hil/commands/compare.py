@@ -143,13 +143,10 @@ def run(args) -> int:
     law: dict = {}
     world: dict = {}
     if args.config:
-        from hil.commands.run import _load_config
+        from hil.commands.run import load_config_tables
 
-        data = _load_config(args.config)
-        unknown = set(data) - {"law", "world"}
-        if unknown:
-            raise UserError(f"--config: unknown tables {sorted(unknown)}; accepted are law, world")
-        law, world = dict(data.get("law", {})), dict(data.get("world", {}))
+        tables = load_config_tables(args.config, ("law", "world"))
+        law, world = tables["law"], tables["world"]
     base = RunConfig(
         duration_s=args.duration,
         ramp=args.ramp,

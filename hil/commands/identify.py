@@ -148,20 +148,14 @@ def register(sub) -> None:
 
 def config_from_args(args):
     import canlink
-    from hil.commands.run import _load_config
+    from hil.commands.run import load_config_tables
     from hil.identify import IdentifyConfig
 
     run_table: dict = {}
     world: dict = {}
     if args.config:
-        data = _load_config(args.config)
-        unknown = set(data) - {"run", "law", "world"}
-        if unknown:
-            raise UserError(
-                f"--config: unknown tables {sorted(unknown)}; accepted are run, law, world"
-            )
-        run_table = dict(data.get("run", {}))
-        world = dict(data.get("world", {}))
+        tables = load_config_tables(args.config, ("run", "law", "world"))
+        run_table, world = tables["run"], tables["world"]
         allowed = {"seed", "bus", "strict_lockstep", "lockstep_timeout_s"}
         ignored = {"duration_s", "ramp", "controller", "profile", "realtime", "gui", "pipeline"}
         bad = sorted(set(run_table) - allowed - ignored)

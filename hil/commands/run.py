@@ -222,6 +222,18 @@ def _load_config(path: str) -> dict:
         raise UserError(f"--config {path!r}: not valid TOML ({exc})") from None
 
 
+def load_config_tables(path: str, accepted: tuple[str, ...]) -> dict[str, dict]:
+    """The tables of the TOML file of ``--config``, each a dict (absent ones empty); a
+    one-line UserError for an unreadable file, bad TOML or a table not in ``accepted``."""
+    data = _load_config(path)
+    unknown = set(data) - set(accepted)
+    if unknown:
+        raise UserError(
+            f"--config: unknown tables {sorted(unknown)}; accepted are {', '.join(accepted)}"
+        )
+    return {t: dict(data.get(t, {})) for t in accepted}
+
+
 def config_from_args(args) -> object:
     from hil.runner import RunConfig
 
@@ -229,15 +241,8 @@ def config_from_args(args) -> object:
     law: dict = {}
     world: dict = {}
     if args.config:
-        data = _load_config(args.config)
-        unknown = set(data) - {"run", "law", "world"}
-        if unknown:
-            raise UserError(
-                f"--config: unknown tables {sorted(unknown)}; accepted are run, law, world"
-            )
-        base = dict(data.get("run", {}))
-        law = dict(data.get("law", {}))
-        world = dict(data.get("world", {}))
+        tables = load_config_tables(args.config, ("run", "law", "world"))
+        base, law, world = tables["run"], tables["law"], tables["world"]
         fields = set(RunConfig.__dataclass_fields__) - {"law", "world"}
         bad = set(base) - fields
         if bad:
