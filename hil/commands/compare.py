@@ -49,12 +49,9 @@ def register(sub) -> None:
         choices=("fd", "classic"),
         help="wire profile: CAN FD with 21 joints, or classic CAN with 6 (default fd)",
     )
-    p.add_argument(
-        "--strict-lockstep",
-        action="store_true",
-        help="zero-delay lockstep: each command acts in the cycle it answers (default: one "
-        "cycle later, as on a bus; see hil run --help)",
-    )
+    from hil.commands.run import add_strict_lockstep_arg
+
+    add_strict_lockstep_arg(p)
     p.add_argument(
         "--duration",
         type=duration_arg,

@@ -137,11 +137,9 @@ def register(sub) -> None:
         help="the first K postures stand on level ground: calibrate the "
         "accelerometer there (default: the level group; 0 with --external)",
     )
-    p.add_argument(
-        "--strict-lockstep",
-        action="store_true",
-        help="strict lockstep (commands act in the cycle they answer; default: pipelined)",
-    )
+    from hil.commands.run import add_strict_lockstep_arg
+
+    add_strict_lockstep_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 

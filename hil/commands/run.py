@@ -137,6 +137,17 @@ def print_live(url: str | None) -> None:
               "layout docs/foxglove-layout.json)", file=sys.stderr, flush=True)  # fmt: skip
 
 
+def add_strict_lockstep_arg(p) -> None:
+    """--strict-lockstep (hil run, soak, compare, identify): one definition, one help text."""
+    p.add_argument(
+        "--strict-lockstep",
+        action="store_true",
+        help="zero-delay lockstep: the robot waits for the answer to SYNC(k) and applies it "
+        "before stepping (the nodes take turns; about half as fast; lockstep only; default: "
+        "the command acts one cycle later, as on a bus)",
+    )
+
+
 def add_wire_args(p) -> None:
     """--wire-timing, --wire-data-bitrate, --wire-latency-us (hil run / hil soak)."""
     g = p.add_argument_group(
@@ -150,12 +161,7 @@ def add_wire_args(p) -> None:
         "bitrates): a command that ends on the wire after its deadline (SYNC(k+1)) is dropped "
         "and counted",
     )
-    g.add_argument(
-        "--strict-lockstep",
-        action="store_true",
-        help="zero-delay lockstep: the robot waits for the answer to SYNC(k) and applies it "
-        "before stepping (the nodes take turns; about half as fast; lockstep only)",
-    )
+    add_strict_lockstep_arg(g)
     g.add_argument(
         "--pipeline",
         action="store_true",
