@@ -26,10 +26,7 @@ import time
 
 import numpy as np
 
-#: A margin below this fraction of the cycle period is reported as thin.
-THIN_MARGIN = 0.2
-#: Deadline misses above this fraction of the cycles: real time does not hold.
-MISS_LIMIT = 0.001
+from hil.session import MISS_LIMIT, THIN_MARGIN
 
 
 def _timer_probe(seconds: float, period_s: float, cpu, out) -> None:

@@ -16,7 +16,7 @@ import pytest
 from estimator import SlopeEstimator
 from estimator.config import DEG
 from estimator.simulate import SimConfig, simulate
-from hil.runner import RunConfig, pitch_warning
+from hil.session import RunConfig, pitch_warning
 from robot_emu import hoap3
 from robot_emu.ramp import (
     DEFAULT_RAMP_SPEC,
@@ -57,7 +57,7 @@ def test_each_profile_has_a_default_ramp_its_joints_can_balance():
 
 
 def test_a_pitched_ramp_on_classic_gets_a_one_line_warning(capsys):
-    from hil.commands.run import warn_pitch
+    from hil.commands._common import warn_pitch
 
     msg = pitch_warning(PITCHED, "classic", 30.0)
     assert msg is not None and "\n" not in msg

@@ -178,7 +178,7 @@ def test_rt_check_verdict(work, latency, wake, misses, fell, answer):
 
 
 def test_tight_timing_warning():
-    from hil.runner import tight_timing_warning
+    from hil.session import tight_timing_warning
 
     assert tight_timing_warning(0.001, 500.0, 600.0, 0) is None
     msg = tight_timing_warning(0.001, 900.0, 600.0, 0)

@@ -49,7 +49,7 @@ def register(sub) -> None:
         choices=("fd", "classic"),
         help="wire profile: CAN FD with 21 joints, or classic CAN with 6 (default fd)",
     )
-    from hil.commands.run import add_strict_lockstep_arg
+    from hil.commands._common import add_strict_lockstep_arg
 
     add_strict_lockstep_arg(p)
     p.add_argument(
@@ -119,8 +119,8 @@ def run(args) -> int:
 
     from hil import compare
     from hil.errors import UserError
-    from hil.runner import RunConfig
     from hil.runner import run as run_one
+    from hil.session import RunConfig
 
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
     bad = [c for c in names if c not in compare.CONTROLLERS]
@@ -140,7 +140,7 @@ def run(args) -> int:
     law: dict = {}
     world: dict = {}
     if args.config:
-        from hil.commands.run import load_config_tables
+        from hil.commands._common import load_config_tables
 
         tables = load_config_tables(args.config, ("law", "world"))
         law, world = tables["law"], tables["world"]
@@ -154,12 +154,12 @@ def run(args) -> int:
         law=law,
         world=world,
     )
-    from hil.commands.run import warn_pitch
+    from hil.commands._common import warn_pitch
 
     warn_pitch("compare", base)
     sesc_rows: list[str] = []
     if args.sesc:
-        from hil.runner import validate
+        from hil.session import validate
 
         validate(RunConfig(**{**base.__dict__, "sesc": args.sesc}))
         sesc_rows = [c for c in names if c in compare.SESC_CONTROLLERS]

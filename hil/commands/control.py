@@ -55,7 +55,7 @@ def register(sub) -> None:
         help="stop after this long without frames (default 5 s)",
     )
     p.add_argument("--json", action="store_true", help="print a machine-readable summary")
-    from hil.commands.soak import add_secoc_arg  # SecOC
+    from hil.commands._common import add_secoc_arg  # SecOC
 
     add_secoc_arg(p)
     p.set_defaults(func=run)
@@ -63,7 +63,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from controller.node import ControllerConfig, ControllerNode
-    from hil.commands.soak import secoc_key_from_args
+    from hil.commands._common import secoc_key_from_args
     from robot_emu import HOAP3_URDF
     from robot_emu.hoap3 import DEFAULT_POSTURE_RAD
 

@@ -76,10 +76,10 @@ def register(sub) -> None:
     )
     p.add_argument("--trace", metavar="FILE", help="write the ground-truth trace (.npz)")
     p.add_argument("--json", action="store_true", help="print a machine-readable summary")
-    from hil.commands.soak import add_secoc_arg  # SecOC
+    from hil.commands._common import add_secoc_arg  # SecOC
 
     add_secoc_arg(p)
-    from hil.commands.run import add_log_args  # recording (hil/recording)
+    from hil.commands._common import add_log_args  # recording (hil/recording)
 
     add_log_args(p)
     p.set_defaults(func=run, realtime=False)
@@ -88,8 +88,12 @@ def register(sub) -> None:
 def run(args) -> int:
     # --- recording (hil/recording): recorder process, tap on the robot's bus ---
     import canlink
-    from hil.commands.run import live_from_args, log_path_from_args, print_live
-    from hil.commands.soak import secoc_key_from_args
+    from hil.commands._common import (
+        live_from_args,
+        log_path_from_args,
+        print_live,
+        secoc_key_from_args,
+    )
     from robot_emu.node import EmulatorConfig, EmulatorNode
 
     log = log_path_from_args(args, "emulate")

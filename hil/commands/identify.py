@@ -137,7 +137,7 @@ def register(sub) -> None:
         help="the first K postures stand on level ground: calibrate the "
         "accelerometer there (default: the level group; 0 with --external)",
     )
-    from hil.commands.run import add_strict_lockstep_arg
+    from hil.commands._common import add_strict_lockstep_arg
 
     add_strict_lockstep_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -146,7 +146,7 @@ def register(sub) -> None:
 
 def config_from_args(args):
     import canlink
-    from hil.commands.run import load_config_tables
+    from hil.commands._common import load_config_tables
     from hil.identify import IdentifyConfig
 
     run_table: dict = {}

@@ -5,8 +5,20 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tomllib
 
+from hil.commands._common import (
+    CONTROLLERS,
+    add_log_args,
+    add_secoc_arg,
+    add_wire_args,
+    live_from_args,
+    load_config_tables,
+    log_path_from_args,
+    notify,
+    secoc_key_from_args,
+    warn_pitch,
+    wire_from_args,
+)
 from hil.errors import UserError
 from hil.units import duration_arg, seed_arg
 
@@ -26,8 +38,6 @@ EXAMPLES = """examples:
 
 exit status: 0 if the robot stayed up, 1 if it fell, 2 on bad input.
 """
-
-CONTROLLERS = ("sesc-kf", "sesc-oracle", "sesc-flat", "none")
 
 
 def register(sub) -> None:
@@ -88,160 +98,14 @@ def register(sub) -> None:
         help="identified SESC (JSON from `hil identify`) for the controller in place of the URDF's",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
-    from hil.commands.soak import add_secoc_arg  # SecOC
-
-    add_secoc_arg(p)
+    add_secoc_arg(p)  # SecOC
     add_wire_args(p)
     add_log_args(p)  # recording (hil/recording)
     p.set_defaults(func=run)
 
 
-# --- recording (hil/recording): --log, --no-log, --log-rollover ---
-def add_log_args(p) -> None:
-    g = p.add_argument_group("logging (MCAP, see docs/logging.md)")
-    g.add_argument(
-        "--log",
-        metavar="PATH",
-        help="write the MCAP log here (default logs/<command>-<time>-<pid>.mcap)",
-    )
-    g.add_argument("--no-log", action="store_true", help="do not write a log")
-    g.add_argument(
-        "--log-rollover",
-        type=float,
-        default=10.0,
-        metavar="MIN",
-        help="start a new log file every MIN minutes of simulated time (default 10; 0: never)",
-    )
-    g.add_argument(
-        "--live",
-        metavar="[HOST:]PORT",
-        help="serve the log's channels live over the Foxglove WebSocket protocol (Foxglove, "
-        "Lichtblick: open connection > Foxglove WebSocket, ws://127.0.0.1:PORT; the host "
-        "defaults to 127.0.0.1, port 0 = any free one); works with --no-log too",
-    )
-
-
-def live_from_args(args) -> tuple[str, int] | None:
-    """(host, port) of --live, checked; None if not given."""
-    spec = getattr(args, "live", None)
-    if spec is None:
-        return None
-    from hil.recording.live import parse_live
-
-    return parse_live(spec)
-
-
-def print_live(url: str | None) -> None:
-    if url:
-        print(f"live view: {url} (Foxglove/Lichtblick: open connection > Foxglove WebSocket; "
-              "layout docs/foxglove-layout.json)", file=sys.stderr, flush=True)  # fmt: skip
-
-
-def add_strict_lockstep_arg(p) -> None:
-    """--strict-lockstep (hil run, soak, compare, identify): one definition, one help text."""
-    p.add_argument(
-        "--strict-lockstep",
-        action="store_true",
-        help="zero-delay lockstep: the robot waits for the answer to SYNC(k) and applies it "
-        "before stepping (the nodes take turns; about half as fast; lockstep only; default: "
-        "the command acts one cycle later, as on a bus)",
-    )
-
-
-def add_wire_args(p) -> None:
-    """--wire-timing, --wire-data-bitrate, --wire-latency-us (hil run / hil soak)."""
-    g = p.add_argument_group(
-        "bus timing (docs/protocol.md: a command answering SYNC(k) acts at tick k+1, in real "
-        "time and in lockstep alike)"
-    )
-    g.add_argument(
-        "--wire-timing",
-        action="store_true",
-        help="lockstep: model each frame's time on the wire (ID arbitration, the DBC's "
-        "bitrates): a command that ends on the wire after its deadline (SYNC(k+1)) is dropped "
-        "and counted",
-    )
-    add_strict_lockstep_arg(g)
-    g.add_argument(
-        "--pipeline",
-        action="store_true",
-        help="the default timing (the robot steps while the controller computes); kept for old "
-        "scripts",
-    )
-    g.add_argument(
-        "--wire-data-bitrate",
-        type=float,
-        metavar="BPS",
-        help="FD data-phase bitrate of the wire model (default: the DBC's; implies --wire-timing)",
-    )
-    g.add_argument(
-        "--wire-latency-us",
-        type=float,
-        metavar="US",
-        help="controller compute time between its last sensor frame and its commands "
-        "(default 200; implies --wire-timing)",
-    )
-
-
-def wire_from_args(args) -> dict | None:
-    """The RunConfig.wire_timing of --wire-*, checked in the flags' own units; None if off."""
-    from hil.runner import check_wire_timing
-
-    wire: dict = {}
-    rate, lat_us = getattr(args, "wire_data_bitrate", None), getattr(args, "wire_latency_us", None)
-    if rate is not None:
-        if not 1e3 <= rate <= 1e8:
-            raise UserError(f"--wire-data-bitrate {rate:g}: accepted 1e3..1e8 bit/s")
-        wire["data_bitrate"] = rate
-    if lat_us is not None:
-        if not 0.0 <= lat_us < 1e6:
-            raise UserError(f"--wire-latency-us {lat_us:g}: accepted 0 <= us < 1e6")
-        wire["peer_latency_s"] = lat_us * 1e-6
-    if not (wire or getattr(args, "wire_timing", False)):
-        return None
-    check_wire_timing(wire, realtime=bool(getattr(args, "realtime", False)))
-    return wire
-
-
-def log_path_from_args(args, kind: str) -> str | None:
-    from hil.recording import default_log_path
-
-    if not (0 <= args.log_rollover < float("inf")):
-        raise UserError(f"--log-rollover {args.log_rollover!r}: accepted is minutes >= 0")
-    if args.no_log:
-        if args.log:
-            raise UserError("--log and --no-log: give one of them")
-        return None
-    return args.log or str(default_log_path(kind))
-
-
-# --- end recording ---
-
-
-def _load_config(path: str) -> dict:
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except OSError as exc:
-        raise UserError(f"--config {path!r}: cannot read ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"--config {path!r}: not valid TOML ({exc})") from None
-
-
-def load_config_tables(path: str, accepted: tuple[str, ...]) -> dict[str, dict]:
-    """The tables of the TOML file of ``--config``, each a dict (absent ones empty); a
-    one-line UserError for an unreadable file, bad TOML or a table not in ``accepted``."""
-    data = _load_config(path)
-    unknown = set(data) - set(accepted)
-    if unknown:
-        raise UserError(
-            f"--config: unknown tables {sorted(unknown)}; accepted are {', '.join(accepted)}"
-        )
-    return {t: dict(data.get(t, {})) for t in accepted}
-
-
 def config_from_args(args) -> object:
-    from hil.runner import RunConfig
+    from hil.session import RunConfig
 
     base = {}
     law: dict = {}
@@ -273,8 +137,6 @@ def config_from_args(args) -> object:
     base["realtime"] = args.realtime or bool(base.get("realtime", False))
     base["gui"] = args.gui or bool(base.get("gui", False))
     if getattr(args, "secoc_key", None):  # SecOC (hil/commands/soak.py)
-        from hil.commands.soak import secoc_key_from_args
-
         base["secoc_key"] = secoc_key_from_args(args)
     wire = wire_from_args(args)
     if wire is not None:
@@ -344,17 +206,6 @@ def print_table(out: dict, file=sys.stdout) -> None:
         print(f"{k:<{width}}  {v}", file=file)
 
 
-def warn_pitch(command: str, cfg, file=None) -> None:
-    """Print the one-line warning of a pitching ramp on the classic profile, if any (to
-    ``file``, default the current sys.stderr)."""
-    from hil.runner import pitch_warning, validate
-
-    validate(cfg)
-    msg = pitch_warning(cfg.ramp, cfg.profile, cfg.duration_s, cfg.seed)
-    if msg:
-        print(f"hil {command}: warning: {msg}", file=file or sys.stderr, flush=True)
-
-
 def run(args) -> int:
     from hil import runner
 
@@ -367,6 +218,7 @@ def run(args) -> int:
         log_path=log,
         log_rollover_min=args.log_rollover or None,
         live=live_from_args(args),
+        notify=notify,
     )
     if args.json:
         out = {k: v for k, v in out.items() if k != "config"}

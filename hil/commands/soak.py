@@ -6,7 +6,18 @@ import argparse
 import json
 import sys
 
-from hil.errors import UserError
+from hil.commands._common import (
+    CONTROLLERS,
+    add_log_args,
+    add_secoc_arg,
+    add_wire_args,
+    live_from_args,
+    log_path_from_args,
+    notify,
+    secoc_key_from_args,
+    warn_pitch,
+    wire_from_args,
+)
 from hil.units import parse_duration, seed_arg
 
 EXAMPLES = """examples:
@@ -28,7 +39,6 @@ exit status: 0 all criteria passed, 1 a criterion failed, 2 bad input.
 
 def register(sub) -> None:
     import canlink
-    from hil.commands.run import CONTROLLERS, add_log_args
 
     p = sub.add_parser(
         "soak",
@@ -75,44 +85,9 @@ def register(sub) -> None:
     p.add_argument("--junit", metavar="FILE", help="write JUnit XML (one testcase per criterion)")
     p.add_argument("--report", metavar="FILE", help="write the full JSON report (with events)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
-    from hil.commands.run import add_wire_args
-
     add_wire_args(p)
     add_log_args(p)
     p.set_defaults(func=run)
-
-
-def add_secoc_arg(p) -> None:
-    """--secoc-key HEX|@FILE (hil run / emulate / control / soak)."""
-    p.add_argument(
-        "--secoc-key",
-        metavar="HEX|@FILE",
-        help="authenticate joint commands (SecOC, fd profile, docs/security.md) with this "
-        "16..64-byte key; give the same key to both nodes",
-    )
-
-
-def _key(text: str | None) -> str | None:
-    """The key as hex text (read from @FILE if so), checked; None if not given."""
-    if text is None:
-        return None
-    if text.startswith("@"):
-        try:
-            with open(text[1:]) as f:
-                text = f.read().strip()
-        except OSError as exc:
-            raise UserError(f"--secoc-key {text!r}: cannot read ({exc.strerror})") from None
-    from canlink.secoc import SecOCError, parse_key
-
-    try:
-        parse_key(text)
-    except SecOCError as exc:
-        raise UserError(f"--secoc-key: {exc}") from None
-    return text
-
-
-def secoc_key_from_args(args) -> str | None:
-    return _key(getattr(args, "secoc_key", None))
 
 
 def print_table(rep: dict, file=sys.stdout) -> None:
@@ -151,9 +126,8 @@ def print_table(rep: dict, file=sys.stdout) -> None:
 
 
 def run(args) -> int:
-    from hil.commands.run import live_from_args, log_path_from_args, warn_pitch, wire_from_args
     from hil.faultplan import load_plan
-    from hil.runner import RunConfig
+    from hil.session import RunConfig
     from hil.soak import SoakConfig, junit_xml, run_soak
 
     duration = parse_duration(args.duration)
@@ -172,7 +146,7 @@ def run(args) -> int:
         plan=plan,
         controller=args.controller,
         bus=args.bus,
-        secoc_key=_key(args.secoc_key),
+        secoc_key=secoc_key_from_args(args),
         rogue=args.rogue,
         wire_timing=wire_from_args(args),
         strict_lockstep=args.strict_lockstep,
@@ -186,6 +160,7 @@ def run(args) -> int:
         log_path=log,
         log_rollover_min=args.log_rollover or None,
         live=live_from_args(args),
+        notify=notify,
     )
     if args.junit:
         with open(args.junit, "w") as f:

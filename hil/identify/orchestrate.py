@@ -20,8 +20,8 @@ from hil.identify.solve import minimum_postures, n_heldout, solve
 
 def validate(cfg: IdentifyConfig) -> None:
     """One-line UserError for anything the procedure would choke on, before it starts."""
-    from hil.runner import MODEL_ERROR_KEYS, RunConfig
-    from hil.runner import validate as validate_run
+    from hil.session import MODEL_ERROR_KEYS, RunConfig
+    from hil.session import validate as validate_run
 
     free = free_joints(cfg.joints)
     if not (isinstance(cfg.postures, int) and 4 <= cfg.postures <= 1000):
@@ -122,7 +122,7 @@ def run(cfg: IdentifyConfig, *, show_progress: bool = True) -> dict:
     Returns the `hil identify --json` summary. Raises UserError (one line) on bad input or a
     failed procedure; then nothing is written to ``cfg.out`` (measured postures go to
     partial_path(cfg.out), marked incomplete)."""
-    from hil.runner import RunConfig, _emulator_main, node_configs
+    from hil.session import RunConfig, emulator_main, node_configs
     from robot_emu.ramp import parse_ramp
 
     validate(cfg)
@@ -168,7 +168,7 @@ def run(cfg: IdentifyConfig, *, show_progress: bool = True) -> dict:
             emu_cfg, _ = node_configs(run_cfg)
             ready = ctx.Event()
             emu = ctx.Process(
-                target=_emulator_main,
+                target=emulator_main,
                 args=(emu_cfg, folder, ctx.Value("q", 0, lock=False), None, ready),
                 daemon=True,
             )

@@ -1,0 +1,139 @@
+"""The child entry points of a session: the robot node and our controller node, each in its
+own process, with what the session wraps around them (recording tap, fault injection, wire
+timing, the oracle cell, the early timing report). Both write their summary (JSON) and trace
+into the session's folder."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import numpy as np
+
+import canlink
+from hil import oracle
+
+
+def emulator_main(
+    cfg: dict, out_dir: str, progress, cell, ready, rec=None, inject=None, wire=None, timing=None
+) -> None:
+    from robot_emu.node import EmulatorConfig, EmulatorNode
+
+    # --- recording (hil/recording): tap the robot's bus and its cycle hook ---
+    tel = bus = None
+    if rec is not None:
+        from hil.recording import TapBus, Telemetry, emulator_hook
+
+        contract = canlink.load_contract(profile=cfg["profile"])
+        tel = Telemetry(rec[0], rec[1], source="emulator", blocking=cfg["mode"] == "lockstep")
+        own = [s.frame_id for s in contract.specs.values() if s.sender == "ROBOT"]
+        bus = TapBus(canlink.open_bus(cfg["bus"], fd=contract.is_fd), tel, own)
+    # --- faults (hil/faultplan): wrap the bus, the sensor models and the servos ---
+    inj = None
+    if inject is not None:
+        from hil.faultplan import NodeInjection
+
+        inj = NodeInjection("robot", inject["spec"], inject.get("shared"), gate=inject.get("gate"))
+        raw = bus if bus is not None else canlink.open_bus(cfg["bus"], fd=cfg["profile"] == "fd")
+        holder: list = []
+        bus = inj.wrap_bus(raw, lambda: holder[0].world.t_s if holder else 0.0)
+    # --- end faults ---
+    # --- wire timing (canlink.wiretime): the robot replays each cycle on a wire model. Outside
+    # the fault wrappers, so it sees every frame the node sends (a dropped SYNC would leave it
+    # on the wrong cycle) and the frames the faults let through.
+    wire_bus = None
+    if wire is not None:
+        from canlink.wiretime import LockstepWireBus
+
+        contract = canlink.load_contract(profile=cfg["profile"])
+        raw = bus if bus is not None else canlink.open_bus(cfg["bus"], fd=contract.is_fd)
+        bus = wire_bus = LockstepWireBus(raw, contract, **wire)
+    node = EmulatorNode(EmulatorConfig(**cfg), bus=bus)
+    if tel is not None:
+        node.on_cycle = emulator_hook(node, tel)
+    # --- end recording ---
+    if inj is not None:  # faults
+        holder.append(node)
+        inj.attach_robot(node)
+        node.on_cycle = inj.cycle_hook(node, node.on_cycle)
+    if cell is not None:
+        node.on_truth = oracle.writer(cell)
+    if timing is not None:  # the early timing report (runner.warn_if_tight)
+
+        def on_timing(t: dict) -> None:
+            timing[1] = t["emulator_busy_p99_us"] or math.nan
+            timing[2] = t["command_latency_p99_us"] or math.nan
+            timing[3] = node.stats.deadline_misses
+            timing[0] = 1.0
+
+        node.on_timing = on_timing
+    ready.set()
+
+    def tick(k: int, n: int) -> None:
+        if k % 50 == 0 or k == n:
+            progress.value = k
+
+    try:
+        summary = node.run(progress=tick)
+    finally:
+        node.trace.save(os.path.join(out_dir, "truth.npz"))
+        with open(os.path.join(out_dir, "emulator.json"), "w") as f:
+            emu_summary = node.summary()
+            if wire_bus is not None:
+                emu_summary["wire"] = wire_bus.report()
+            json.dump(emu_summary, f)
+        node.close()
+        if inj is not None:  # faults
+            inj.publish_rx(node.rx, node.stats.cycles)  # the frames of the last period too
+            inj.save(os.path.join(out_dir, "faults_robot.json"))
+            inj.close(own_inner=tel is None)
+        if tel is not None:  # recording
+            tel.close()
+            bus.shutdown()
+        if wire_bus is not None and tel is None:  # (with recording, bus is the wire bus)
+            wire_bus.shutdown()
+    progress.value = summary["cycles"]
+
+
+def controller_main(cfg: dict, out_dir: str, cell, ready, rec=None, inject=None) -> None:
+    from controller.law import LawConfig
+    from controller.node import ControllerConfig, ControllerNode
+
+    law = cfg.pop("law", None)
+    if law is not None:
+        cfg["law"] = LawConfig(**law)
+    source = oracle.reader(cell) if cell is not None else None
+    inj = bus = None
+    if inject is not None:  # faults (hil/faultplan): wrap the controller's bus
+        from hil.faultplan import NodeInjection
+
+        inj = NodeInjection("controller", inject["spec"], inject.get("shared"), inject.get("base"))
+        holder: list = []
+        bus = inj.wrap_bus(
+            canlink.open_bus(cfg["bus"], fd=cfg["profile"] == "fd"),
+            lambda: max(holder[0]._last_sync, 0) * holder[0].contract.cycle_s if holder else 0.0,
+        )
+    node = ControllerNode(ControllerConfig(**cfg), bus=bus, slope_source=source)
+    tel = None
+    if rec is not None:  # recording (hil/recording)
+        from hil.recording import Telemetry, controller_hook
+
+        tel = Telemetry(rec[0], rec[1], source="controller", blocking=not cfg["realtime"])
+        node.on_cycle = controller_hook(node, tel)
+    if inj is not None:  # faults
+        holder.append(node)
+        node.on_cycle = inj.cycle_hook(node, node.on_cycle)
+    ready.set()
+    try:
+        summary = node.run()
+    finally:
+        np.savez_compressed(os.path.join(out_dir, "controller.npz"), **node.trace.arrays())
+        node.close()
+        if inj is not None:  # faults
+            inj.save(os.path.join(out_dir, "faults_controller.json"))
+            inj.close(own_inner=True)
+        if tel is not None:
+            tel.close()
+    with open(os.path.join(out_dir, "controller.json"), "w") as f:
+        json.dump(summary, f)

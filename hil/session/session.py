@@ -1,0 +1,261 @@
+"""One robot and one controller on one bus, each in its own process, with an optional recorder.
+
+`hil run`, `hil soak`, `hil rt-check` and the others are uses of this: they start the nodes,
+watch the run (a progress bar and, for the soak, its fault gates and watchdog) and read the
+results back. The session never prints; what a user should see goes through ``notify``.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+import canlink
+from hil import oracle
+from hil.errors import UserError
+from hil.session.nodes import controller_main, emulator_main
+
+
+@dataclass
+class NodeResults:
+    """What the two nodes left in the session's folder."""
+
+    emulator: dict
+    truth: dict
+    controller: dict | None
+    controller_trace: dict | None
+
+
+class Session:
+    """Processes of one run (spawn start method) and the folder they write into.
+
+    ``out_dir``: keep the nodes' files there (else a temporary folder, removed by
+    :meth:`cleanup`). ``oracle``: a shared truth cell for the sesc-oracle controller.
+    ``notify``: called with one-line messages for the user (the live view's URL)."""
+
+    def __init__(
+        self,
+        profile: str,
+        duration_s: float,
+        *,
+        out_dir: str | None = None,
+        with_oracle: bool = False,
+        notify: Callable[[str], None] | None = None,
+    ) -> None:
+        self.ctx = mp.get_context("spawn")
+        self.contract = canlink.load_contract(profile=profile)
+        self.n_cycles = int(round(duration_s / self.contract.cycle_s))
+        self.keep_dir = out_dir is not None
+        self.out_dir = out_dir or tempfile.mkdtemp(prefix="hil-session-")
+        self.progress = self.ctx.Value("q", 0, lock=False)
+        self.cell = oracle.make_cell(self.ctx) if with_oracle else None
+        self.notify = notify
+        self.recorder = None
+        self.emu: mp.Process | None = None
+        self.ctrl: mp.Process | None = None
+        self.t0: float | None = None
+
+    # -- recording ------------------------------------------------------------------------
+    def start_recorder(self, log_path: str | None, **kwargs) -> None:
+        """Start the recorder process (hil.recording.Recorder keyword arguments)."""
+        from hil.recording import Recorder
+
+        self.recorder = Recorder(self.ctx, log_path, **kwargs)
+        self.recorder.start()
+        if self.recorder.live_url and self.notify is not None:
+            self.notify(
+                f"live view: {self.recorder.live_url} (Foxglove/Lichtblick: open connection > "
+                "Foxglove WebSocket; layout docs/foxglove-layout.json)"
+            )
+
+    def rec(self, own_queue: bool = False) -> tuple | None:
+        """The (queue, failed flag) a node's telemetry writes to; ``own_queue`` for a node that
+        may be killed (it must not hold the shared queue's lock when it dies)."""
+        if self.recorder is None:
+            return None
+        q = self.recorder.own_queue() if own_queue else self.recorder.queue
+        return (q, self.recorder.failed)
+
+    def close_recorder(self, summary: dict | None = None) -> dict | None:
+        """Close the log (its summary metadata ``summary``); the recorder's result or None."""
+        if self.recorder is None:
+            return None
+        rec, self.recorder = self.recorder, None
+        return rec.close(summary)
+
+    # -- nodes ----------------------------------------------------------------------------
+    def start_controller(
+        self, ctrl_cfg: dict, *, inject: dict | None = None, own_queue: bool = False
+    ) -> mp.Process:
+        """Start our controller node and wait (up to 120 s) until it listens."""
+        ready = self._ctrl_ready = self.ctx.Event()
+        p = self.ctx.Process(
+            target=controller_main,
+            args=(ctrl_cfg, self.out_dir, self.cell, ready, self.rec(own_queue), inject),
+            daemon=True,
+        )
+        p.start()
+        t_start = time.perf_counter()
+        while not ready.wait(0.5):
+            if not p.is_alive() or time.perf_counter() - t_start > 120:
+                p.kill()
+                raise UserError(
+                    f"controller process did not start within 120 s (exit code {p.exitcode})"
+                )
+        self.ctrl = p
+        return p
+
+    def start_emulator(
+        self,
+        emu_cfg: dict,
+        *,
+        inject: dict | None = None,
+        wire: dict | None = None,
+        timing=None,
+    ) -> mp.Process:
+        """Start the robot node (it begins cycle 0 at once: start the controller first)."""
+        # kept: a child unpickles its arguments after start() returns
+        ready = self._emu_ready = self.ctx.Event()
+        self.emu = self.ctx.Process(
+            target=emulator_main,
+            args=(
+                emu_cfg,
+                self.out_dir,
+                self.progress,
+                self.cell,
+                ready,
+                self.rec(),
+                inject,
+                wire,
+                timing,
+            ),
+            daemon=True,
+        )
+        self.t0 = time.perf_counter()
+        self.emu.start()
+        return self.emu
+
+    def watch(
+        self,
+        *,
+        desc: str,
+        show_progress: bool = True,
+        on_poll: Callable[[int, float], str | None] | None = None,
+        postfix: Callable[[int, float], str] | None = None,
+        extra: tuple = (),
+    ) -> str | None:
+        """Wait for the robot to finish, with a progress bar (ETA) over its cycles.
+
+        ``on_poll(cycle, elapsed_s)`` runs every 0.2 s and may return a reason to stop (a hang):
+        the robot is then killed and the reason returned. ``postfix(cycle, elapsed_s)`` is the
+        bar's text. On Ctrl-C every process (and ``extra`` ones) is killed, what was logged is
+        closed, and the KeyboardInterrupt goes on."""
+        bar = None
+        if show_progress:
+            from tqdm import tqdm
+
+            bar = tqdm(
+                total=self.n_cycles,
+                unit="cyc",
+                unit_scale=True,
+                desc=desc,
+                leave=False,
+                mininterval=0.5,
+            )
+        self._bar = bar
+        stop = None
+        try:
+            while self.emu.is_alive():
+                self.emu.join(0.2)
+                k, elapsed = self.progress.value, time.perf_counter() - self.t0
+                if on_poll is not None:
+                    stop = on_poll(k, elapsed)
+                    if stop:
+                        self.emu.kill()
+                        break
+                if bar is not None:
+                    bar.n = k
+                    bar.set_postfix_str(
+                        postfix(k, elapsed) if postfix else f"sim {k * self.contract.cycle_s:.1f} s"
+                    )
+                    bar.refresh()
+        except KeyboardInterrupt:
+            self.abort(extra)
+            raise
+        finally:
+            if bar is not None:
+                bar.close()
+            self._bar = None
+        return stop
+
+    def say(self, msg: str) -> None:
+        """A one-line message for the user, above the progress bar if one shows."""
+        bar = getattr(self, "_bar", None)
+        if bar is not None:
+            bar.write(msg)
+        elif self.notify is not None:
+            self.notify(msg)
+
+    def abort(self, extra: tuple = ()) -> None:
+        """Kill every process; close what was logged (kept readable)."""
+        for p in (self.emu, self.ctrl, *extra):
+            if p is not None and p.is_alive():
+                p.kill()
+        try:
+            self.close_recorder()
+        except UserError:
+            pass
+
+    def stop_controller(self, timeout_s: float = 15.0) -> bool:
+        """Wait for the controller to end on its own (it stops when the robot goes quiet);
+        kill it after ``timeout_s``. True if it ended on its own."""
+        if self.ctrl is None:
+            return True
+        self.ctrl.join(timeout_s)
+        if self.ctrl.is_alive():
+            self.ctrl.kill()
+            self.ctrl.join(5)
+            return False
+        return True
+
+    @property
+    def wall_s(self) -> float:
+        return time.perf_counter() - self.t0 if self.t0 is not None else 0.0
+
+    def results(self, why: str = "") -> NodeResults:
+        """Read the nodes' summaries and traces. If the robot left none, close the log and
+        raise a one-line UserError (``why`` is added to it)."""
+        out = self.out_dir
+        emu_json = os.path.join(out, "emulator.json")
+        if self.emu is None or not os.path.exists(emu_json):
+            try:
+                self.close_recorder()
+            except UserError:
+                pass
+            code = None if self.emu is None else self.emu.exitcode
+            raise UserError(
+                f"emulator process failed (exit code {code}){'; ' + why if why else ''}; "
+                "see its output"
+            )
+        with open(emu_json) as f:
+            emu = json.load(f)
+        truth = dict(np.load(os.path.join(out, "truth.npz")))
+        ctrl = ctrl_trace = None
+        if os.path.exists(os.path.join(out, "controller.json")):
+            with open(os.path.join(out, "controller.json")) as f:
+                ctrl = json.load(f)
+            ctrl_trace = dict(np.load(os.path.join(out, "controller.npz")))
+        return NodeResults(emu, truth, ctrl, ctrl_trace)
+
+    def cleanup(self) -> None:
+        """Remove the session's folder unless the caller gave it."""
+        if not self.keep_dir:
+            shutil.rmtree(self.out_dir, ignore_errors=True)
