@@ -24,6 +24,8 @@ import time
 
 import numpy as np
 
+from canlink.records import load_records
+
 GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
 
 
@@ -207,7 +209,7 @@ def main() -> None:
     if not args.skip_realtime:
         with tempfile.TemporaryDirectory() as keep:
             rt = bench_full_loop(args.seconds, realtime=True, keep=keep)
-            wall = np.load(os.path.join(keep, "truth.npz"))["wall_s"]
+            wall = load_records(os.path.join(keep, "truth.npy"))["wall_s"]
         period_us = np.diff(wall) * 1e6
         n = int(round(args.seconds * 1000))
         print(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields
 
 
@@ -106,3 +107,62 @@ class RxStats:
             "total": self.totals(),
             "messages": {k: asdict(v) for k, v in self.messages.items()},
         }
+
+
+class LogHistogram:
+    """Streaming quantiles of positive values (durations in s, say) in bounded memory.
+
+    Counts go into log-spaced bins of relative width ``rel`` between ``lo`` and ``hi`` (values
+    outside are counted in the end bins); the count, the minimum and the maximum are exact, a
+    quantile is within ``rel`` of the order statistic numpy's percentile interpolates (values
+    clamped to [min, max]). NaN values are counted apart (``nan``) and never binned."""
+
+    __slots__ = ("lo", "_inv", "_rel", "_bins", "count", "nan", "min", "max")
+
+    def __init__(self, lo: float = 1e-7, hi: float = 100.0, rel: float = 1e-3) -> None:
+        if not (0 < lo < hi and 0 < rel < 0.5):
+            raise ValueError(f"LogHistogram(lo={lo}, hi={hi}, rel={rel}): need 0 < lo < hi")
+        self.lo = lo
+        self._rel = math.log1p(rel)
+        self._inv = 1.0 / self._rel
+        self._bins = [0] * (int(math.log(hi / lo) * self._inv) + 1)
+        self.count = 0
+        self.nan = 0
+        self.min = math.inf
+        self.max = -math.inf
+
+    def add(self, x: float, _log=math.log) -> None:
+        if x != x:  # NaN
+            self.nan += 1
+            return
+        self.count += 1
+        if x < self.min:
+            self.min = x
+        if x > self.max:
+            self.max = x
+        b = self._bins
+        i = int(_log(x / self.lo) * self._inv) if x > self.lo else 0
+        b[i if i < len(b) else -1] += 1
+
+    def quantile(self, q: float) -> float | None:
+        """The q-quantile (0..1), None if empty."""
+        if not self.count:
+            return None
+        rank = q * (self.count - 1)  # numpy's "linear" order statistic
+        seen = 0
+        for i, c in enumerate(self._bins):
+            seen += c
+            if seen > rank:
+                v = self.lo * math.exp((i + 0.5) * self._rel)
+                return min(max(v, self.min), self.max)
+        return self.max
+
+    def merge(self, other: LogHistogram) -> None:
+        """Add another histogram of the same bins into this one."""
+        if len(other._bins) != len(self._bins) or other.lo != self.lo:
+            raise ValueError("LogHistogram.merge: different bins")
+        self._bins = [a + b for a, b in zip(self._bins, other._bins, strict=True)]
+        self.count += other.count
+        self.nan += other.nan
+        self.min = min(self.min, other.min)
+        self.max = max(self.max, other.max)

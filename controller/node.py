@@ -16,7 +16,9 @@ import can
 import numpy as np
 
 import canlink
+from canlink.records import RowSpool, columns
 from canlink.rt import frozen_gc, node_scheduling
+from canlink.stats import LogHistogram
 from controller.core import (
     FLAG_STALE_SENSORS,
     STATE_HOLD,
@@ -52,6 +54,9 @@ class ControllerConfig:
     warmup_s: float = 0.0
     #: An identified SESC file (`hil identify`) in place of the URDF's SESC (CoreConfig).
     sesc_path: str | None = None
+    #: Spool the per-cycle trace to this .npy file as the run goes (memory stays flat over
+    #: hours); None: kept in memory (compact blocks).
+    trace_path: str | None = None
 
 
 @dataclass
@@ -66,7 +71,9 @@ class ControllerStats:
 
 class ControllerTrace:
     """Per-cycle record of the controller's internals (SI units; t_sent_s on the monotonic
-    clock of time.perf_counter, the emulator trace's wall_s clock)."""
+    clock of time.perf_counter, the emulator trace's wall_s clock). Bounded in memory: spooled
+    to ``path`` (.npy) if given (canlink.records.RowSpool). The commands themselves are on the
+    bus (and in the MCAP log), not here."""
 
     COLUMNS = (
         "cycle",
@@ -82,13 +89,16 @@ class ControllerTrace:
         "t_sent_s",
     )
 
-    def __init__(self) -> None:
-        self.rows: list[tuple] = []
-        self.q_cmd: list[np.ndarray] = []
+    def __init__(self, path: str | None = None) -> None:
+        ints = ("cycle", "state", "flags")
+        dtype = np.dtype([(c, np.int64 if c in ints else np.float64) for c in self.COLUMNS])
+        self._rows = RowSpool(dtype, path, pack_rows=16)
+        #: streaming quantiles of compute_us (> 0: cycles that computed)
+        self.compute_us = LogHistogram(lo=0.01, hi=1e7)
 
     def append(self, res: CycleResult, compute_us: float, t_sent_s: float = math.nan) -> None:
         """One cycle; ``t_sent_s``: perf_counter (s) after its command went out."""
-        self.rows.append(
+        self._rows.append(
             (
                 res.cycle,
                 compute_us,
@@ -101,15 +111,21 @@ class ControllerTrace:
                 t_sent_s,
             )
         )
-        self.q_cmd.append(res.q_cmd_rad)
+        if compute_us > 0:
+            self.compute_us.add(compute_us)
+
+    def pack(self) -> None:
+        """Write out a block of the rows that wait (idle time)."""
+        self._rows.pack()
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def close(self) -> None:
+        self._rows.close()
 
     def arrays(self) -> dict[str, np.ndarray]:
-        if not self.rows:
-            return {c: np.zeros(0) for c in self.COLUMNS}
-        cols = list(zip(*self.rows, strict=True))
-        out = {n: np.asarray(c) for n, c in zip(self.COLUMNS, cols, strict=True)}
-        out["q_cmd_rad"] = np.asarray(self.q_cmd)
-        return out
+        return columns(self._rows.records())
 
 
 class ControllerNode:
@@ -146,7 +162,7 @@ class ControllerNode:
             self.tx.secoc = Authenticator(self.contract, config.secoc_key)
         self.rx = self.contract.controller_rx()
         self.stats = ControllerStats()
-        self.trace = ControllerTrace()
+        self.trace = ControllerTrace(config.trace_path)
         self._last_sync = -1
         self._last_sensor_cycle = -1
         self._syncs_without_sensors = 0
@@ -217,6 +233,7 @@ class ControllerNode:
         self.stats.cycles += 1
         if res.state == STATE_HOLD:
             self.stats.hold_cycles += 1
+        self.trace.pack()  # idle time: the command is out
 
     def _on_sync(self, sync: canlink.Sync) -> None:
         self._last_sync = sync.cycle
@@ -265,14 +282,15 @@ class ControllerNode:
                 self._on_sensors(ev, t0)
             if self.cfg.max_cycles is not None and self.stats.cycles >= self.cfg.max_cycles:
                 break
+        self.trace.close()
         return self.summary()
 
     def summary(self) -> dict:
-        a = self.trace.arrays()
-        ct = a["compute_us"][a["compute_us"] > 0] if len(a["compute_us"]) else a["compute_us"]
+        ct = self.trace.compute_us
 
         def p(q):
-            return float(np.percentile(ct, q)) if ct.size else None
+            v = ct.quantile(q / 100.0)
+            return None if v is None else round(v, 1)
 
         return {
             "variant": self.cfg.variant,
@@ -285,7 +303,7 @@ class ControllerNode:
             "frames_lost": self.rx.stats.total_lost,
             "cycle_time_p50_us": p(50),
             "cycle_time_p99_us": p(99),
-            "cycle_time_max_us": float(ct.max()) if ct.size else None,
+            "cycle_time_max_us": round(ct.max, 1) if ct.count else None,
             "rt_scheduling": self.stats.rt_scheduling,
             "bus_error": self.bus_error,
         }

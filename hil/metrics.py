@@ -40,8 +40,9 @@ def summarise(emu: dict, truth: dict, ctrl: dict | None, ctrl_trace: dict | None
     # Before a fall these are meaningful; after it the robot is on the floor.
     timing = sync_period_stats(truth.get("wall_s"))  # the whole run, fallen or not
     up = _before_fall(truth)
-    com_err = com_err[up]
-    truth = {k: v[up] for k, v in truth.items()}
+    if not up.all():  # (no copies of the whole trace when the robot stood)
+        com_err = com_err[up]
+        truth = {k: v[up] for k, v in truth.items()}
     ok = bool(com_err.size) and bool(np.any(np.isfinite(com_err)))
     out = {
         "fell": bool(emu["fell"]),

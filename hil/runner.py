@@ -114,6 +114,7 @@ def run(
     out["profile"] = cfg.profile
     out["mode"] = emu_cfg["mode"]
     out["wire"] = emu_sum.get("wire")
+    out["memory"] = s.memory_report()
     if s.keep_dir:
         out["run_dir"] = s.out_dir
     s.cleanup()

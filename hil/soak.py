@@ -326,6 +326,7 @@ def run_soak(
         "reconciliation": recon,
         "episodes": responses,
         "kills": kill_log,
+        "memory": s.memory_report(),
         "events": events,
         "notes": notes,
         "log": None,

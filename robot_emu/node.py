@@ -19,6 +19,7 @@ import numpy as np
 
 import canlink
 from canlink.rt import frozen_gc, node_scheduling
+from canlink.stats import LogHistogram
 from robot_emu import hoap3
 from robot_emu.actuators import ServoBank, ServoConfig
 from robot_emu.ramp import parse_ramp, resolve_ramp_spec
@@ -70,6 +71,9 @@ class EmulatorConfig:
     command_delay_cycles: int = 1
     #: Real time: the wait for a tick sleeps until this long before it, then polls (s).
     spin_s: float = 0.0
+    #: Spool the ground-truth trace to this .npy file as the run goes (memory stays flat over
+    #: hours); None: kept in memory (compact blocks; fine for short runs).
+    trace_path: str | None = None
 
     def __post_init__(self) -> None:
         if self.command_delay_cycles not in (0, 1):
@@ -155,7 +159,7 @@ class EmulatorNode:
                 self.contract, config.secoc_key, reference=lambda: tx.last_sync_cycle
             )
         self.stats = EmulatorStats()
-        self.trace = EmulatorTrace()
+        self.trace = EmulatorTrace(path=config.trace_path)
         self._stop = False
         #: First error the bus raised (one line), or None; the run stops after that cycle.
         self.bus_error: str | None = None
@@ -163,11 +167,18 @@ class EmulatorNode:
         self._early: canlink.CommandPacket | None = None  # pipelined: next cycle's command
         self._early_arrived_s = self._arrived_s = math.nan
         self._status_ready: tuple[int, list] = (-1, [])  # ROBOT_STATUS encoded ahead
-        #: per cycle k (perf_counter s): when SYNC(k) went out, the robot's work from there to
-        #: the next sensors ready, and the arrival of the answer to SYNC(k) after it (NaN: none)
-        self._sync_wall: list[float] = []
-        self._busy_s: list[float] = []
-        self._latency_s: list[float] = []
+        #: streaming timing of every cycle k (s): the robot's work from SYNC(k) to the next
+        #: sensors ready, the arrival of the answer to SYNC(k) after it (NaN: none), and the
+        #: SYNC period; bounded memory however long the run (canlink.stats.LogHistogram)
+        self._busy_s = LogHistogram()
+        self._latency_s = LogHistogram()
+        self._period_s = LogHistogram()
+        #: perf_counter (s) when the last SYNC went out
+        self.sync_wall_s = math.nan
+        # the last two cycles' (cycle, work) and (cycle, latency of the answer to its SYNC),
+        # for the recording tap (timing_of)
+        self._busy_ring: list[tuple[int, float]] = [(-1, math.nan)] * 2
+        self._latency_ring: list[tuple[int, float]] = [(-1, math.nan)] * 2
         #: Optional hook ``on_truth(cycle, truth)`` (orchestration only; never on the bus).
         self.on_truth: Callable[[int, object], None] | None = None
         #: Optional hook ``on_timing(timing)`` called once, after TIMING_AFTER_CYCLES cycles,
@@ -259,6 +270,7 @@ class EmulatorNode:
         contact columns, the world's (World.housekeeping), and ROBOT_STATUS of the next cycle
         when it is due (its counters then are those before that tick's command)."""
         self.trace.complete()
+        self.trace.pack()
         self.world.housekeeping()
         if next_cycle % self.cfg.status_every == 0 and self._status_ready[0] != next_cycle:
             self._status_ready = (next_cycle, self._status_frames(next_cycle))
@@ -418,8 +430,10 @@ class EmulatorNode:
         tick0 = self._tick0_s = time.monotonic()
         start_on_answer = cfg.mode == "realtime" and cfg.connect_timeout_s > 0
         start_frames: list[can.Message] = []
-        sync_wall, busy, latency = self._sync_wall, self._busy_s, self._latency_s
+        add_busy, add_period = self._busy_s.add, self._period_s.add
+        busy_ring, add_latency = self._busy_ring, self._add_latency
         clock = time.perf_counter
+        sync_wall = math.nan
         for k in range(n_cycles):
             if self._stop:
                 break
@@ -430,11 +444,14 @@ class EmulatorNode:
                     cmd, waited_s = self._await_start(start_frames)
                     tick0 += waited_s  # the clock starts at the controller's first answer
                     t0_wall += waited_s
-                    sync_wall[0] += waited_s  # nor is the wait a SYNC period
+                    sync_wall += waited_s  # nor is the wait a SYNC period
                 else:
                     cmd = self._await_command(k - 1, tick0 + k * dt)
-                latency.append(self._arrived_s - sync_wall[-1])
-            sync_wall.append(clock())
+                add_latency(k - 1, self._arrived_s - sync_wall)
+            now = clock()
+            if k > 0:
+                add_period(now - sync_wall)
+            sync_wall = self.sync_wall_s = now
             if k % self.cfg.status_every == 0:
                 ready = self._status_ready
                 frames = frames + (ready[1] if ready[0] == k else self._status_frames(k))
@@ -444,7 +461,7 @@ class EmulatorNode:
             if not delay:  # strict lockstep: the answer to SYNC(k), applied at once
                 self._arrived_s = math.nan
                 cmd = self._await_command(k, math.inf)
-                latency.append(self._arrived_s - sync_wall[-1])
+                add_latency(k, self._arrived_s - sync_wall)
             servos = self.servos
             if cmd is not None:
                 stats.connected = True
@@ -454,7 +471,7 @@ class EmulatorNode:
                 )
             targets = servos.tick(k * dt)
             world.set_joint_targets(targets, over_steps=self._steps_per_cycle)
-            trace.end(cmd is not None, servos.hold, sync_wall[-1])
+            trace.end(cmd is not None, servos.hold, sync_wall)
             if self.on_cycle is not None:
                 self.on_cycle(k, truth, readings, targets, cmd)
             # Fall detection reads contacts: every contact_every cycles (10 ms) is enough.
@@ -469,7 +486,9 @@ class EmulatorNode:
             stats.cycles = k + 1
             if k + 1 < n_cycles:
                 readings, frames, truth = self._observe(k + 1)
-            busy.append(clock() - sync_wall[-1])  # the robot's work of this cycle
+            work = clock() - sync_wall  # the robot's work of this cycle
+            add_busy(work)
+            busy_ring[k & 1] = (k, work)
             if k == TIMING_AFTER_CYCLES and self.on_timing is not None:
                 self.on_timing(self.timing())
             if progress is not None:
@@ -479,34 +498,39 @@ class EmulatorNode:
             # like any other, though no step is left to apply it to.
             self._arrived_s = math.nan
             self._await_command(n_cycles - 1, tick0 + n_cycles * dt)
-            latency.append(self._arrived_s - sync_wall[-1])
+            add_latency(n_cycles - 1, self._arrived_s - sync_wall)
         self.wall_time_s = time.perf_counter() - t0_wall
         self._bus_call(self._drain, n_cycles)
+        self.trace.close()
         return self.summary()
+
+    def _add_latency(self, cycle: int, latency_s: float) -> None:
+        self._latency_s.add(latency_s)
+        self._latency_ring[cycle & 1] = (cycle, latency_s)
+
+    def timing_of(self, cycle: int) -> tuple[float, float]:
+        """(work, command latency) of ``cycle`` in s, while it is one of the last two cycles
+        (NaN otherwise or not yet known): the recording tap reads them one cycle late."""
+        b = self._busy_ring[cycle & 1]
+        lat = self._latency_ring[cycle & 1]
+        return (b[1] if b[0] == cycle else math.nan, lat[1] if lat[0] == cycle else math.nan)
 
     def timing(self) -> dict:
         """The robot's work per cycle (SYNC(k) to the sensors of k+1 ready), the command
         latency (SYNC(k) to the answer's arrival) and the SYNC period, p50/p99/max in us (None
         before any)."""
         out = {}
-        for name, xs in (("emulator_busy", self._busy_s), ("command_latency", self._latency_s)):
-            a = np.asarray(xs, dtype=float) * 1e6
-            a = a[np.isfinite(a)]
-            for q, v in zip(
-                ("p50", "p99", "max"),
-                (np.percentile(a, 50), np.percentile(a, 99), a.max()) if a.size else (None,) * 3,
-                strict=True,
-            ):
-                out[f"{name}_{q}_us"] = None if v is None else round(float(v), 1)
-        period = np.diff(np.asarray(self._sync_wall, dtype=float)) * 1e6
-        for q, v in zip(
-            ("p50", "p99", "max"),
-            (np.percentile(period, 50), np.percentile(period, 99), period.max())
-            if period.size
-            else (None,) * 3,
-            strict=True,
+        for name, h in (
+            ("emulator_busy", self._busy_s),
+            ("command_latency", self._latency_s),
+            ("sync_period", self._period_s),
         ):
-            out[f"sync_period_{q}_us"] = None if v is None else round(float(v), 1)
+            for q, v in (
+                ("p50", h.quantile(0.5)),
+                ("p99", h.quantile(0.99)),
+                ("max", h.max if h.count else None),
+            ):
+                out[f"{name}_{q}_us"] = None if v is None else round(v * 1e6, 1)
         return out
 
     def summary(self) -> dict:

@@ -11,6 +11,8 @@ import time
 
 import numpy as np
 
+from canlink.records import RowSpool, columns
+
 COLUMNS = (
     "cycle",
     "t_s",
@@ -31,10 +33,16 @@ COLUMNS = (
     "wall_s",
 )
 _NAN = float("nan")
+_BOOL = ("fell", "command_ok", "servo_hold")
+#: One row of the trace (a structured dtype of COLUMNS).
+ROW_DTYPE = np.dtype(
+    [(c, np.int64 if c == "cycle" else np.bool_ if c in _BOOL else np.float64) for c in COLUMNS]
+)
 
 
 class EmulatorTrace:
-    """Growable column store of the per-cycle truth.
+    """Column store of the per-cycle truth, bounded in memory (canlink.records.RowSpool:
+    spooled to an .npy file of ROW_DTYPE records when ``path`` is given).
 
     The contact-derived columns (support centre, stability margin) cost a convex hull per
     sample, so they are sampled every ``contact_every`` cycles (NaN in between); everything else
@@ -46,8 +54,10 @@ class EmulatorTrace:
     both at once.
     """
 
-    def __init__(self, contact_every: int = 10) -> None:
-        self._rows: list[tuple] = []
+    def __init__(self, contact_every: int = 10, path: str | None = None) -> None:
+        #: the rows, bounded in memory: spooled to ``path`` (.npy) if given
+        self._rows = RowSpool(ROW_DTYPE, path)
+        self.path = path
         self._foot0: list[list[float]] | None = None
         self.contact_every = max(1, int(contact_every))
         self._centre = (_NAN, _NAN)
@@ -111,15 +121,20 @@ class EmulatorTrace:
         self.begin(cycle, truth)
         self.end(command_ok, hold)
 
+    def pack(self) -> None:
+        """Write out a block of the rows that wait (idle time; see canlink.records)."""
+        self._rows.pack()
+
     def __len__(self) -> int:
         return len(self._rows)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The trace as a dict of column arrays."""
-        if not self._rows:
-            return {c: np.zeros(0) for c in COLUMNS}
-        cols = list(zip(*self._rows, strict=True))
-        return {name: np.asarray(col) for name, col in zip(COLUMNS, cols, strict=True)}
+        return columns(self._rows.records())
+
+    def close(self) -> None:
+        """Write out every row (the spool file is then complete)."""
+        self._rows.close()
 
     def save(self, path: str) -> None:
         np.savez_compressed(path, **self.arrays())

@@ -166,14 +166,25 @@ def test_logs_before_the_timing_still_analyse(tmp_path, monkeypatch, capsys):
 
 @pytest.mark.parametrize("delay", [1, 0])
 def test_tap_records_the_nodes_own_timing_one_record_late(delay):
-    """The recorder's hook against EmulatorNode's own lists, record by record (a percentile
-    comparison would not see a record carrying the wrong cycle's values)."""
+    """The recorder's hook against what EmulatorNode measured, record by record (a percentile
+    comparison would not see a record carrying the wrong cycle's values): every value the node
+    adds to its streaming timing, in order, and the SYNC times of its own truth trace."""
     import queue
 
     from test_node_emulator import RAMP, Peer
 
+    from canlink.stats import LogHistogram
     from hil.recording import Telemetry, emulator_hook
     from robot_emu.node import EmulatorConfig, EmulatorNode
+
+    class Seen(LogHistogram):  # the node's histogram, keeping what it was given
+        def __init__(self) -> None:
+            super().__init__()
+            self.values: list[float] = []
+
+        def add(self, x: float) -> None:
+            self.values.append(x)
+            super().add(x)
 
     spec = f"virtual:timing-tap-{os.getpid()}-{delay}"
     peer = Peer(spec)
@@ -182,6 +193,7 @@ def test_tap_records_the_nodes_own_timing_one_record_late(delay):
                                        command_delay_cycles=delay))  # fmt: skip
     q: queue.Queue = queue.Queue()
     tel = Telemetry(q, source="emulator")
+    node._busy_s, node._latency_s = busy, latency = Seen(), Seen()
     node.on_cycle = emulator_hook(node, tel)
     try:
         node.run()
@@ -189,6 +201,7 @@ def test_tap_records_the_nodes_own_timing_one_record_late(delay):
         tel.close()
         node.close()
         peer.close()
+    busy, latency = busy.values, latency.values
     recs = []
     while not q.empty():
         item = q.get()
@@ -196,18 +209,20 @@ def test_tap_records_the_nodes_own_timing_one_record_late(delay):
             recs += item[2]
     emu = [r for r in recs if r[0] == "E"]
     (closing,) = [r for r in recs if r[0] == "T"]
-    n = len(node._sync_wall)
+    sync_wall = node.trace.arrays()["wall_s"]
+    n = len(sync_wall)
     assert [r[1] for r in emu] == list(range(n)) and n == 150
+    assert len(busy) == n and len(latency) == n
     t_ns = np.array([r[2] for r in emu])
-    ref_ns = np.array(node._sync_wall) * 1e9
+    ref_ns = np.array(sync_wall) * 1e9
     assert np.abs(np.diff(t_ns) - np.diff(ref_ns)).max() < 2  # the node's clock, to the ns
     assert abs(t_ns[0] / 1e9 - time.time()) < 60  # shifted to the epoch
     assert all(math.isnan(x) for x in emu[0][20])  # cycle 0: no previous cycle
-    assert [r[20][0] for r in emu[1:]] == node._busy_s[: n - 1]
-    assert [r[20][1] for r in emu[1:]] == node._latency_s[: n - 1]
-    assert closing[12] == (node._busy_s[-1], node._latency_s[-1]) and closing[1] == n - 1
+    assert [r[20][0] for r in emu[1:]] == busy[: n - 1]
+    assert [r[20][1] for r in emu[1:]] == latency[: n - 1]
+    assert closing[12] == (busy[-1], latency[-1]) and closing[1] == n - 1
     assert closing[7] == node.stats.commands_late and closing[5] == node.stats.deadline_misses
-    assert np.isfinite(node._latency_s).all()  # every command came: the values are real
+    assert np.isfinite(latency).all()  # every command came: the values are real
 
 
 def _run(log, *extra) -> dict:
@@ -227,7 +242,9 @@ def test_realtime_run_log_timing_equals_the_run_summary(tmp_path):
     got = analyse(open_log(log)).summary
     for key in TIMING:  # the log keeps SYNC times to the ns, work and latency to 1 us
         assert run[key] is not None and not math.isnan(run[key]), key
-        assert got[key] == pytest.approx(run[key], abs=1.0), key
+        # the robot's own quantiles are streaming (within 0.1 %); its maxima are exact
+        rel = 0.0 if key.endswith("max_us") or key.startswith("sync") else 2e-3
+        assert got[key] == pytest.approx(run[key], abs=1.0, rel=rel), key
     for key in ("deadline_misses", "commands_late", "commands_timed_out"):
         assert got[key] == run[key], key
 

@@ -45,11 +45,13 @@ def test_run_log_reproduces_the_run_summary(run_log):
                 "bus_load_pct", "commands_late", "commands_timed_out"):  # fmt: skip
         assert got[key] == summary[key], key
     # the robot node's timing: one clock; the log keeps SYNC times to the ns, work and latency
-    # to 1 us (tests/test_analysis_timing.py: real time, synthetic logs)
+    # to 1 us (tests/test_analysis_timing.py: real time, synthetic logs); the node's quantiles
+    # are streaming (canlink.stats.LogHistogram: within 0.1 %), its maxima exact
     for name in ("sync_period", "emulator_busy", "command_latency"):
         for q in ("p50", "p99", "max"):
             key = f"{name}_{q}_us"
-            assert summary[key] is not None and got[key] == pytest.approx(summary[key], abs=1.0)
+            tol = {"abs": 1.0} if q == "max" else {"rel": 2e-3, "abs": 1.0}
+            assert summary[key] is not None and got[key] == pytest.approx(summary[key], **tol)
     for key, tol in (("com_error_rms_mm", 2e-3), ("com_error_max_mm", 2e-3),
                      ("stability_margin_min_mm", 2e-3), ("foot_slip_max_mm", 2e-3),
                      ("cycle_time_p50_us", 0.06), ("cycle_time_p99_us", 0.1),
@@ -60,7 +62,9 @@ def test_run_log_reproduces_the_run_summary(run_log):
         if summary[key] is None:
             assert got[key] is None, key
         else:
-            assert got[key] == pytest.approx(summary[key], abs=tol), key
+            # the controller's compute quantiles are streaming too (within 0.1 %)
+            rel = 2e-3 if key.startswith("cycle_time") else 0.0
+            assert got[key] == pytest.approx(summary[key], abs=tol, rel=rel), key
 
 
 def test_log_has_every_channel_and_the_run_config(run_log):

@@ -80,6 +80,12 @@ def test_short_soak_with_the_default_plan_reconciles_every_frame(tmp_path):
     # servo hold from 20 ms after the kill until the new controller's first command
     (kill,) = [e for e in rep["episodes"] if e["fault"] == "kill"]
     assert kill["detected"] and 0.06 <= kill["servo_hold_s"] <= 0.15, kill
+    # Memory flat (traces spooled to files, streaming timing): each node's RSS from 10 s to the
+    # end, measured by the parent in /proc; per-cycle lists (0.8 kB/cycle) would add ~40 MB.
+    for node in ("robot", "controller"):
+        m = rep["memory"][node]
+        assert m is not None and m["to_s"] >= 59.0, rep["memory"]
+        assert m["end_mb"] - m["start_mb"] < 4.0, (node, m)
 
 
 @pytest.mark.slow

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+import tempfile
 
 from hil.errors import UserError
 from hil.units import duration_arg, seed_arg
@@ -128,6 +130,8 @@ def run(args) -> int:
         own = [s.frame_id for s in contract.specs.values() if s.sender == "ROBOT"]
         bus = TapBus(canlink.open_bus(args.bus, fd=contract.is_fd), tel, own)
     # --- end recording ---
+    fd, spool = tempfile.mkstemp(prefix="hil-emulate-truth-", suffix=".npy")
+    os.close(fd)
     node = EmulatorNode(
         EmulatorConfig(
             bus=args.bus,
@@ -139,6 +143,7 @@ def run(args) -> int:
             gui=args.gui,
             connect_timeout_s=args.connect_timeout,
             secoc_key=secoc_key_from_args(args),  # SecOC
+            trace_path=spool,  # the truth on disk as it goes: flat memory over hours
         ),
         bus=bus,
     )
@@ -165,8 +170,10 @@ def run(args) -> int:
     finally:
         if bar is not None:
             bar.close()
+        node.trace.close()
         if args.trace:
             node.trace.save(args.trace)
+        os.unlink(spool)
         node.close()
         if tel is not None:  # recording: ship the rest, close the log
             tel.close()

@@ -124,15 +124,15 @@ def emulator_hook(node, tel: Telemetry):
     the node's own trace it is read only every ``trace.contact_every`` cycles, together with the
     base pose and the true joint positions; the rest is read every cycle.
 
-    Timing (read from the node's own per-cycle lists, docs/logging.md): the record's time is
-    when SYNC(k) went out, on the monotonic clock (``perf_counter``) shifted once to the epoch,
+    Timing (the node's ``timing_of`` its last two cycles, docs/logging.md): the record's time
+    is when SYNC(k) went out, on the monotonic clock (``perf_counter``) shifted once to the epoch,
     so record times difference exactly into SYNC periods; the record carries the robot's work
     of cycle k-1 and the latency of the answer to SYNC(k-1) (known only at tick k, hence one
     record late). The last cycle's work and latency go in the closing "T" record.
     """
     stats, rx, servos = node.stats, node.rx.stats, node.servos
     every = max(1, int(getattr(node.trace, "contact_every", 1)))
-    sync, busy, latency = node._sync_wall, node._busy_s, node._latency_s
+    timing_of = node.timing_of
     # one shift from the monotonic clock to the epoch: times keep the monotonic differences
     off_ns = time.time_ns() - time.perf_counter_ns()
     nan = float("nan")
@@ -152,17 +152,13 @@ def emulator_hook(node, tel: Telemetry):
                 truth.base_quat_xyzw,
                 np.array(truth.q_rad, dtype=float),
             )
-        i = len(sync) - 1  # this cycle's index in the node's lists
-        timing = (
-            busy[i - 1] if 0 < i <= len(busy) else nan,
-            latency[i - 1] if 0 < i <= len(latency) else nan,
-        )
+        timing = timing_of(k - 1) if k > 0 else (nan, nan)
         last[0], last[1] = k, cmd is not None
         tel.batch.append(
             (
                 "E",
                 k,
-                off_ns + round(sync[i] * 1e9),
+                off_ns + round(node.sync_wall_s * 1e9),
                 truth.t_s,
                 truth.ramp_roll_rad,
                 truth.ramp_pitch_rad,
@@ -187,14 +183,13 @@ def emulator_hook(node, tel: Telemetry):
             node.stop()
 
     def closing() -> None:
-        i = len(sync) - 1
-        if i < 0:
+        if node.sync_wall_s != node.sync_wall_s:  # no SYNC went out
             return
         tel.batch.append(
             (
                 "T",
                 last[0],
-                off_ns + round(sync[i] * 1e9),
+                off_ns + round(node.sync_wall_s * 1e9),
                 last[1],
                 servos.hold,
                 stats.deadline_misses,
@@ -204,7 +199,7 @@ def emulator_hook(node, tel: Telemetry):
                 servos.rejected,
                 rx.total_rejected,
                 rx.total_lost,
-                (busy[i] if i < len(busy) else nan, latency[i] if i < len(latency) else nan),
+                timing_of(last[0]),
             )
         )
 

@@ -5,14 +5,24 @@ into the session's folder."""
 
 from __future__ import annotations
 
+import glob
 import json
 import math
 import os
 
-import numpy as np
-
 import canlink
 from hil import oracle
+
+#: The robot's truth trace in the session's folder (canlink.records spool).
+TRUTH_FILE = "truth.npy"
+#: Our controller's trace, one file per incarnation n (a soak restarts it).
+CONTROLLER_FILE = "controller-{n}.npy"
+
+
+def controller_trace_files(out_dir: str) -> list[str]:
+    """The controller trace files of a session's folder, in incarnation order."""
+    files = glob.glob(os.path.join(out_dir, CONTROLLER_FILE.format(n="*")))
+    return sorted(files, key=lambda f: int(f.rsplit("-", 1)[1].split(".")[0]))
 
 
 def emulator_main(
@@ -49,6 +59,8 @@ def emulator_main(
         contract = canlink.load_contract(profile=cfg["profile"])
         raw = bus if bus is not None else canlink.open_bus(cfg["bus"], fd=contract.is_fd)
         bus = wire_bus = LockstepWireBus(raw, contract, **wire)
+    # the truth trace is spooled into the session's folder as the run goes (flat memory)
+    cfg = {**cfg, "trace_path": cfg.get("trace_path") or os.path.join(out_dir, TRUTH_FILE)}
     node = EmulatorNode(EmulatorConfig(**cfg), bus=bus)
     if tel is not None:
         node.on_cycle = emulator_hook(node, tel)
@@ -77,7 +89,7 @@ def emulator_main(
     try:
         summary = node.run(progress=tick)
     finally:
-        node.trace.save(os.path.join(out_dir, "truth.npz"))
+        node.trace.close()
         with open(os.path.join(out_dir, "emulator.json"), "w") as f:
             emu_summary = node.summary()
             if wire_bus is not None:
@@ -128,7 +140,7 @@ def controller_main(cfg: dict, out_dir: str, cell, ready, rec=None, inject=None)
     try:
         summary = node.run()
     finally:
-        np.savez_compressed(os.path.join(out_dir, "controller.npz"), **node.trace.arrays())
+        node.trace.close()
         node.close()
         if inj is not None:  # faults
             inj.save(os.path.join(out_dir, "faults_controller.json"))

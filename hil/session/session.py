@@ -19,9 +19,31 @@ from dataclasses import dataclass
 import numpy as np
 
 import canlink
+from canlink.records import columns, load_records
 from hil import oracle
 from hil.errors import UserError
-from hil.session.nodes import controller_main, emulator_main
+from hil.session.nodes import (
+    CONTROLLER_FILE,
+    TRUTH_FILE,
+    controller_main,
+    controller_trace_files,
+    emulator_main,
+)
+
+#: Simulated time after which a node's memory counts as warmed up (numba, buffers, queues).
+RSS_WARMUP_S = 10.0
+
+
+def rss_bytes(pid: int) -> int | None:
+    """Resident set size of a process (bytes, from /proc), None if unknown."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
 
 
 @dataclass
@@ -55,6 +77,7 @@ class Session:
         self.n_cycles = int(round(duration_s / self.contract.cycle_s))
         self.keep_dir = out_dir is not None
         self.out_dir = out_dir or tempfile.mkdtemp(prefix="hil-session-")
+        os.makedirs(self.out_dir, exist_ok=True)
         self.progress = self.ctx.Value("q", 0, lock=False)
         self.cell = oracle.make_cell(self.ctx) if with_oracle else None
         self.notify = notify
@@ -62,6 +85,11 @@ class Session:
         self.emu: mp.Process | None = None
         self.ctrl: mp.Process | None = None
         self.t0: float | None = None
+        self.controllers_started = 0
+        #: per node: (simulated s, RSS bytes) after the warm-up, and the last sample
+        self.rss: dict[str, dict[str, tuple[float, int] | None]] = {
+            n: {"start": None, "end": None} for n in ("robot", "controller")
+        }
 
     # -- recording ------------------------------------------------------------------------
     def start_recorder(self, log_path: str | None, **kwargs) -> None:
@@ -95,7 +123,12 @@ class Session:
     def start_controller(
         self, ctrl_cfg: dict, *, inject: dict | None = None, own_queue: bool = False
     ) -> mp.Process:
-        """Start our controller node and wait (up to 120 s) until it listens."""
+        """Start our controller node and wait (up to 120 s) until it listens. Each one started
+        spools its trace to a file of its own (CONTROLLER_FILE)."""
+        n = self.controllers_started
+        self.controllers_started += 1
+        trace_path = os.path.join(self.out_dir, CONTROLLER_FILE.format(n=n))
+        ctrl_cfg = {**ctrl_cfg, "trace_path": trace_path}
         ready = self._ctrl_ready = self.ctx.Event()
         p = self.ctx.Process(
             target=controller_main,
@@ -176,6 +209,7 @@ class Session:
             while self.emu.is_alive():
                 self.emu.join(0.2)
                 k, elapsed = self.progress.value, time.perf_counter() - self.t0
+                self._sample_rss(k * self.contract.cycle_s)
                 if on_poll is not None:
                     stop = on_poll(k, elapsed)
                     if stop:
@@ -195,6 +229,37 @@ class Session:
                 bar.close()
             self._bar = None
         return stop
+
+    def _sample_rss(self, sim_s: float) -> None:
+        for name, p in (("robot", self.emu), ("controller", self.ctrl)):
+            if p is None or not p.is_alive():
+                continue
+            b = rss_bytes(p.pid)
+            if b is None:
+                continue
+            r = self.rss[name]
+            if r["start"] is None and sim_s >= RSS_WARMUP_S:
+                r["start"] = (sim_s, b)
+            r["end"] = (sim_s, b)
+
+    def memory_report(self) -> dict:
+        """Each node's RSS after the warm-up and at the end (MB) and its growth (MB per hour
+        of simulated time); None where the run was too short to tell."""
+        out = {}
+        for name, r in self.rss.items():
+            a, b = r["start"], r["end"]
+            if a is None or b is None:
+                out[name] = None
+                continue
+            span_h = (b[0] - a[0]) / 3600.0
+            out[name] = {
+                "start_mb": round(a[1] / 2**20, 1),
+                "end_mb": round(b[1] / 2**20, 1),
+                "from_s": round(a[0], 1),
+                "to_s": round(b[0], 1),
+                "growth_mb_per_h": round((b[1] - a[1]) / 2**20 / span_h, 1) if span_h else None,
+            }
+        return out
 
     def say(self, msg: str) -> None:
         """A one-line message for the user, above the progress bar if one shows."""
@@ -231,8 +296,9 @@ class Session:
         return time.perf_counter() - self.t0 if self.t0 is not None else 0.0
 
     def results(self, why: str = "") -> NodeResults:
-        """Read the nodes' summaries and traces. If the robot left none, close the log and
-        raise a one-line UserError (``why`` is added to it)."""
+        """Read the nodes' summaries and traces (the truth memory-mapped; the controller's
+        incarnations joined). If the robot left none, close the log and raise a one-line
+        UserError (``why`` is added to it)."""
         out = self.out_dir
         emu_json = os.path.join(out, "emulator.json")
         if self.emu is None or not os.path.exists(emu_json):
@@ -247,12 +313,15 @@ class Session:
             )
         with open(emu_json) as f:
             emu = json.load(f)
-        truth = dict(np.load(os.path.join(out, "truth.npz")))
+        truth = columns(load_records(os.path.join(out, TRUTH_FILE)))
         ctrl = ctrl_trace = None
         if os.path.exists(os.path.join(out, "controller.json")):
             with open(os.path.join(out, "controller.json")) as f:
                 ctrl = json.load(f)
-            ctrl_trace = dict(np.load(os.path.join(out, "controller.npz")))
+        parts = [load_records(f) for f in controller_trace_files(out)]
+        parts = [p for p in parts if len(p)]
+        if parts:
+            ctrl_trace = columns(parts[0] if len(parts) == 1 else np.concatenate(parts))
         return NodeResults(emu, truth, ctrl, ctrl_trace)
 
     def cleanup(self) -> None:
