@@ -178,6 +178,14 @@ class ControllerNode:
     def stop(self) -> None:
         self._stop = True
 
+    def drop_queued(self, max_frames: int = 100_000) -> int:
+        """Drop the frames waiting on the bus (unread, uncounted): a node started ahead and
+        kept waiting joins with the frames of now. The number dropped."""
+        n = 0
+        while n < max_frames and self.bus.recv(timeout=0.0) is not None:
+            n += 1
+        return n
+
     def _send(self, res: CycleResult, compute_us: float) -> None:
         q_counts = np.rint(res.q_cmd_rad * self.scales.counts_per_rad).astype(np.int64)
         flags = 1 if res.state == STATE_HOLD else 0
@@ -248,11 +256,16 @@ class ControllerNode:
             if self.on_cycle is not None:  # the log shows the hold cycles too
                 self.on_cycle(res, 0.0, self.core)
 
-    def run(self) -> dict:
-        """Serve until the robot goes quiet (idle timeout) or ``max_cycles``."""
+    def run(self, before: Callable[[], None] | None = None) -> dict:
+        """Serve until the robot goes quiet (idle timeout) or ``max_cycles``.
+
+        ``before``: called once the node has its scheduling (CPU, priority, locked memory),
+        just before it serves: a standby waits there, so that joining costs no set-up."""
         # lockstep pins to the same core as real time (canlink.rt.request_cpu)
         with node_scheduling("controller", self.cfg.realtime) as sched, frozen_gc():
             self.stats.rt_scheduling = sched.granted
+            if before is not None:
+                before()
             return self._serve()
 
     def _serve(self) -> dict:

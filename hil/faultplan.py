@@ -75,7 +75,8 @@ COUNTERS = (
 """Slots of the shared per-node counter array."""
 SLOT = {n: i for i, n in enumerate(COUNTERS)}
 GATE_OPEN, GATE_KILL, GATE_RESTART = 0, 1, 2
-"""Controller-kill gate states: the robot sets KILL/RESTART and waits; the parent reopens."""
+"""Controller-kill gate states: the robot sets KILL/RESTART (in lockstep it waits until the
+parent reopens; in real time it goes on: its clock is the wall's)."""
 
 
 class FaultPlanError(UserError, ValueError):
@@ -343,13 +344,21 @@ class NodeInjection:
     MAX_EVENTS = 20_000
 
     def __init__(
-        self, node: str, spec: dict, shared=None, base: list[int] | None = None, gate=None
+        self,
+        node: str,
+        spec: dict,
+        shared=None,
+        base: list[int] | None = None,
+        gate=None,
+        gate_blocking: bool = True,
     ) -> None:
         self.node = node
         #: robot side: mp.Array('q', 1) shared with the soak parent for controller kills
         #: (GATE_* states), so a kill lasts its duration_s in simulated time whatever the wall
-        #: time of the restart.
+        #: time of the restart. ``gate_blocking`` False (real time): the robot only raises the
+        #: gate at the kill's start and end cycles and keeps its clock.
         self.gate = gate
+        self.gate_blocking = gate_blocking
         self.plan = plan_from_dict(spec["plan"])
         self.episodes = [Episode(**e) for e in spec["episodes"]]
         self.seed = int(spec["seed"])
@@ -463,10 +472,13 @@ class NodeInjection:
         return hook
 
     def _wait_gate(self, state: int) -> None:
-        """Ask the soak parent to kill (or restart) the controller; wait until it did."""
+        """Ask the soak parent to kill (or restart) the controller; wait until it did (in
+        lockstep only)."""
         import time
 
         self.gate[0] = state
+        if not self.gate_blocking:
+            return
         t0 = time.monotonic()
         while self.gate[0] != GATE_OPEN and time.monotonic() - t0 < 300.0:
             time.sleep(0.002)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -35,6 +36,7 @@ from hil.metrics import SLOPE_WARMUP_S, summarise
 from hil.session import RunConfig, Session, node_configs, validate
 from hil.soak_verdict import (
     check_logs,
+    deadline_misses,
     evaluate_episode,
     junit_xml,
     reconcile,
@@ -93,6 +95,9 @@ class SoakConfig:
     strict_lockstep: bool = False
     #: kept for old callers: the pipelined timing is now the default (no effect)
     pipeline: bool = False
+    #: 1 kHz on the wall clock, the nodes scheduled as in `hil run --realtime`; controller
+    #: kills do not pause the robot (a standby controller joins at the planned instant)
+    realtime: bool = False
 
     def run_config(self) -> RunConfig:
         """The RunConfig of the same nodes (what the soak shares with `hil run`)."""
@@ -110,7 +115,68 @@ class SoakConfig:
             strict_lockstep=self.strict_lockstep,
             pipeline=self.pipeline,
             secoc_key=self.secoc_key,
+            realtime=self.realtime,
         )
+
+
+#: SCHED_FIFO priority of the real-time soak's gate thread: below the nodes' (50).
+GATE_PRIORITY = 30
+
+
+class _RealtimeGates(threading.Thread):
+    """Real time: acts on the robot's kill gate within a millisecond (the robot never waits):
+    SIGKILL the controller at a kill's start cycle, make the standby the controller at its end
+    cycle, then start the standby of the next kill."""
+
+    def __init__(self, session: Session, gate, pending: list, kill_log: list, start_standby):
+        super().__init__(daemon=True, name="soak-gates")
+        self.s, self.gate, self.pending, self.kill_log = session, gate, pending, kill_log
+        self.start_standby = start_standby
+        self.episode = None
+        self.dead: list = []
+        self.error: str | None = None
+        self._done = threading.Event()
+
+    def run(self) -> None:
+        try:  # this thread only: act within a millisecond even on a loaded host
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(GATE_PRIORITY))
+        except OSError:
+            pass
+        try:
+            while not self._done.is_set():
+                g = self.gate[0]
+                if g == GATE_KILL and self.pending:
+                    e = self.episode = self.pending.pop(0)
+                    try:  # its exit (unlocking its memory) must not hold the standby's core
+                        os.sched_setscheduler(self.s.ctrl.pid, os.SCHED_OTHER, os.sched_param(0))
+                    except OSError:
+                        pass
+                    self.s.ctrl.kill()  # reaped at the end: a process with locked memory
+                    self.dead.append(self.s.ctrl)  # takes a while to die
+                    self.kill_log.append({"t_s": e.start_s, "label": e.label})
+                    self.gate[0] = GATE_OPEN
+                elif g == GATE_RESTART and self.episode is not None:
+                    if self.s.standby is None:
+                        raise RuntimeError(
+                            "no controller ready: kills closer together than a controller's "
+                            "start-up"
+                        )
+                    self.s.activate()
+                    self.kill_log[-1]["restart_t_s"] = self.episode.end_s
+                    self.gate[0] = GATE_OPEN
+                    self.episode = None
+                    if self.pending:
+                        self.start_standby()
+                else:
+                    time.sleep(0.0005)
+        except Exception as exc:  # reported as a hang: the run cannot go on as planned
+            self.error = f"controller restart failed ({exc})"
+
+    def stop(self) -> None:
+        self._done.set()
+        self.join(5)
+        for p in self.dead:
+            p.join(10)
 
 
 def _ctr(arr) -> dict[str, int]:
@@ -164,7 +230,7 @@ def run_soak(
     sh_robot = ctx.Array("q", len(COUNTERS), lock=False)
     sh_ctrl = ctx.Array("q", len(COUNTERS), lock=False)
     gate = ctx.Array("q", 1, lock=False)  # controller kills, see NodeInjection._wait_gate
-    emu_cfg, ctrl_cfg = node_configs(rcfg)
+    emu_cfg, ctrl_cfg = node_configs(rcfg, realtime=cfg.realtime)
     kills = [e for e in episodes if e.kind == "node" and e.fault == "kill"]
     if log_path is not None or live is not None:
         s.start_recorder(
@@ -181,17 +247,19 @@ def run_soak(
             own_queues=1 + len(kills),  # a killed controller must not hold the robot's queue
         )
 
-    def start_controller(base: list[int]) -> None:
+    def start_controller(base: list[int], standby: bool = False) -> None:
         c = dict(ctrl_cfg)
-        if any(base) and cfg.restart_warmup_s > 0:  # a restart
+        if (standby or any(base)) and cfg.restart_warmup_s > 0:  # a restart
             c["warmup_s"] = cfg.restart_warmup_s
         inject = {"spec": spec, "shared": sh_ctrl, "base": base}
-        s.start_controller(c, inject=inject, own_queue=True)
+        s.start_controller(c, inject=inject, own_queue=True, standby=standby)
 
     rogue = rogue_stop = None
     rogue_counts = ctx.Array("q", 2, lock=False)  # forged, replayed
     try:
         start_controller([0] * len(COUNTERS))
+        if cfg.realtime and kills:  # the first restart's controller, started ahead
+            start_controller([0] * len(COUNTERS), standby=True)
         if cfg.rogue:
             from hil.rogue import rogue_main
 
@@ -207,21 +275,35 @@ def run_soak(
     except UserError:
         s.abort((rogue,) if rogue is not None else ())
         raise
-    s.start_emulator(
-        emu_cfg, inject={"spec": spec, "shared": sh_robot, "gate": gate}, wire=cfg.wire_timing
-    )
+    robot_inject = {
+        "spec": spec,
+        "shared": sh_robot,
+        "gate": gate,
+        "gate_blocking": not cfg.realtime,
+    }
+    s.start_emulator(emu_cfg, inject=robot_inject, wire=cfg.wire_timing)
     watchdog = cfg.watchdog_s or 40.0 * cfg.duration_s + 300.0
     stall_s = plan.criteria["stall_s"]
     kill_log: list[dict] = []
     pending = list(kills)
     state = {"last_k": -1, "last_change": time.perf_counter(), "episode": None}
 
+    gates = None
+    if cfg.realtime and kills:
+        gates = _RealtimeGates(
+            s, gate, pending, kill_log, lambda: start_controller([0] * len(COUNTERS), True)
+        )
+        gates.start()
+
     def on_poll(k: int, elapsed: float) -> str | None:
         now = time.perf_counter()
         if k != state["last_k"]:
             state["last_k"], state["last_change"] = k, now
-        # the robot pauses at a kill's start and end (simulated time) until we act
-        if gate[0] == GATE_KILL and pending:
+        if gates is not None:
+            if gates.error:
+                return gates.error
+        # lockstep: the robot pauses at a kill's start and end (simulated time) until we act
+        elif gate[0] == GATE_KILL and pending:
             e = state["episode"] = pending.pop(0)
             s.ctrl.kill()
             s.ctrl.join(10)
@@ -251,9 +333,17 @@ def run_soak(
         )
 
     extra = (rogue,) if rogue is not None else ()
-    hung = s.watch(
-        desc="hil soak", show_progress=show_progress, on_poll=on_poll, postfix=postfix, extra=extra
-    )
+    try:
+        hung = s.watch(
+            desc="hil soak",
+            show_progress=show_progress,
+            on_poll=on_poll,
+            postfix=postfix,
+            extra=extra,
+        )
+    finally:
+        if gates is not None:
+            gates.stop()
     notes: list[str] = []
     if rogue is not None:
         rogue_stop.set()
@@ -302,6 +392,7 @@ def run_soak(
     report = {
         "passed": False,
         "faults": plan.name,
+        "mode": "realtime" if cfg.realtime else "lockstep",
         "duration_s": cfg.duration_s,
         "sim_time_s": metrics["sim_time_s"],
         "wall_time_s": round(wall, 3),
@@ -374,6 +465,16 @@ def run_soak(
         ),
         "log_intact": (log_ok is not False, log_msg),
     }
+    if cfg.realtime:
+        dm = report["deadline_misses"] = deadline_misses(
+            truth, episodes, injected, contract.cycle_s
+        )
+        crit["deadline_misses"] = (
+            dm["ok"],
+            f"{dm['unexplained']} of {dm['cycles_outside_windows']} ticks outside fault windows "
+            f"without a command ({dm['unexplained_pct']} %, bound 0.1 %; "
+            f"{dm['explained_by_frame_faults']} more explained by frame faults)",
+        )
     if cfg.rogue:
         r = injected["robot"]
         rejected = r["rx_secoc_unauthenticated"] + r["rx_secoc_replayed"] + r["rx_secoc_stale"]

@@ -230,3 +230,38 @@ def junit_xml(report: dict) -> str:
         lines.append("</testcase>")
     lines.append("</testsuite></testsuites>")
     return "\n".join(lines) + "\n"
+
+
+#: Real-time soaks: deadline misses outside fault windows must stay under this fraction.
+MISS_LIMIT = 0.001
+#: After a bus or node episode, commands may miss for this long (s) before misses count.
+MISS_GRACE_S = 0.1
+#: Per-frame faults on either node's frames that can each cost one command.
+_FRAME_FAULTS = ("dropped", "burst_dropped", "corrupted", "reordered", "delayed")
+
+
+def deadline_misses(truth: dict, episodes: list[Episode], injected: dict, cycle_s: float) -> dict:
+    """Real time: the ticks without a command outside the fault windows (bus and node episodes
+    plus MISS_GRACE_S), less those the per-frame faults explain (each faulted frame of either
+    node may cost one command), against MISS_LIMIT of the cycles."""
+    t = np.asarray(truth["t_s"])
+    ok = np.asarray(truth["command_ok"], dtype=bool)
+    outside = np.ones(t.shape, dtype=bool)
+    outside[: max(1, int(round(0.01 / cycle_s)))] = False  # tick 0 answers nothing
+    for e in episodes:
+        if e.kind in ("bus", "node"):
+            a, b = np.searchsorted(t, (e.start_s, e.end_s + MISS_GRACE_S))
+            outside[a:b] = False
+    misses = int(np.count_nonzero(~ok & outside))
+    explained = sum(injected[n][k] for n in ("robot", "controller") for k in _FRAME_FAULTS)
+    unexplained = max(0, misses - explained)
+    n = int(np.count_nonzero(outside))
+    frac = unexplained / n if n else 0.0
+    return {
+        "ok": frac < MISS_LIMIT,
+        "misses_outside_windows": misses,
+        "explained_by_frame_faults": int(min(explained, misses)),
+        "unexplained": unexplained,
+        "cycles_outside_windows": n,
+        "unexplained_pct": round(100.0 * frac, 4),
+    }

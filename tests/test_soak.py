@@ -12,6 +12,7 @@ import subprocess
 import sys
 import xml.etree.ElementTree as ET
 
+import numpy as np
 import pytest
 
 GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
@@ -96,3 +97,62 @@ def test_no_faults_means_nothing_lost_or_rejected():
         c = rep["counters"][node]
         assert c["rx_lost"] == c["rx_corrupted"] == c["rx_repeated"] == c["rx_reordered"] == 0
     assert rep["episodes"] == [] and rep["reconciliation"]["ok"]
+
+
+KILL_PLAN = """
+name = "kill"
+[criteria]
+com_error_max_mm = 25.0
+slope_error_max_deg = 6.0
+recovery_s = 2.0
+stall_s = 120.0
+[[episode]]
+kind = "node"
+fault = "kill"
+node = "controller"
+duration_s = 0.1
+every_s = 1000
+first_s = 5.0
+"""
+
+
+@pytest.mark.slow
+def test_realtime_soak_replaces_a_killed_controller_at_the_planned_instant(tmp_path):
+    """1 kHz on the wall clock: the robot keeps its clock through the kill (servo hold after
+    20 ms), and the controller started ahead joins the tilted, moving robot at the planned
+    cycle, not after a start-up of seconds; the run is judged as in lockstep, plus misses."""
+    from canlink.records import load_records
+    from hil.faultplan import parse_plan
+    from hil.soak import SoakConfig, run_soak
+
+    rep = run_soak(
+        SoakConfig(duration_s=8.0, plan=parse_plan(KILL_PLAN), realtime=True, bus=_bus(3)),
+        show_progress=False,
+        out_dir=str(tmp_path / "rt"),
+    )
+    assert rep["mode"] == "realtime" and "deadline_misses" in rep["criteria"]
+    (kill,) = rep["episodes"]
+    assert kill["ok"] and kill["detected"], kill
+    assert 0.06 <= kill["servo_hold_s"] <= 0.12, kill  # 20 ms to 100 ms after the kill
+    assert rep["kills"] == [{"t_s": 5.0, "label": kill["label"], "restart_t_s": 5.1}]
+    # the robot's ticks stayed 1 ms apart through the kill (its clock is the wall's)
+    truth = load_records(str(tmp_path / "rt" / "truth.npy"))
+    period_ms = np.diff(truth["wall_s"][4900:5300]) * 1e3
+    assert np.median(period_ms) == pytest.approx(1.0, abs=0.02)
+    first = load_records(str(tmp_path / "rt" / "controller-1.npy"))["cycle"][0]
+    assert 5099 <= first <= 5105, first  # the replacement's first command
+    # every tick outside the kill without a command is counted against the bound
+    dm = rep["deadline_misses"]
+    assert dm["cycles_outside_windows"] > 7000 and dm["ok"] == (dm["unexplained_pct"] < 0.1)
+
+
+def test_realtime_soak_refuses_lockstep_only_options():
+    for extra in (["--wire-timing"], ["--strict-lockstep"]):
+        proc = subprocess.run(
+            [sys.executable, "-m", "hil.cli", "soak", "--realtime", "--duration", "2", *extra],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert proc.returncode == 2, proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1 and "lockstep only" in proc.stderr

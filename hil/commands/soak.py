@@ -30,9 +30,11 @@ EXAMPLES = """examples:
   hil soak --duration 1h --strict-lockstep    # zero-delay lockstep (the nodes take turns)
   hil soak --profile classic --duration 20    # classic CAN, its roll-only ramp
   hil soak --duration 10m --live 8765         # watch it in Foxglove/Lichtblick as it goes
+  hil soak --duration 10m --realtime          # 1 kHz on the wall clock, as on a HIL rig
 
 criteria (one JUnit testcase each): never_fell, com_error, slope_error, frames_reconciled,
-fault_responses, no_crash_no_hang, log_intact. Bounds are in the plan's [criteria] table.
+fault_responses, no_crash_no_hang, log_intact; with --realtime also deadline_misses (ticks
+without a command outside the fault windows, < 0.1 %). Bounds are in the plan's [criteria] table.
 exit status: 0 all criteria passed, 1 a criterion failed, 2 bad input.
 """
 
@@ -81,6 +83,13 @@ def register(sub) -> None:
         "--rogue",
         action="store_true",
         help="add a rogue node injecting forged and replayed joint commands",
+    )
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="run at 1 kHz on the wall clock with real-time scheduling (as hil run --realtime); "
+        "a killed controller is replaced at the planned instant by one started ahead, while "
+        "the robot keeps its clock (servo hold after 20 ms)",
     )
     p.add_argument("--junit", metavar="FILE", help="write JUnit XML (one testcase per criterion)")
     p.add_argument("--report", metavar="FILE", help="write the full JSON report (with events)")
@@ -152,6 +161,7 @@ def run(args) -> int:
         strict_lockstep=args.strict_lockstep,
         pipeline=args.pipeline,
         profile=args.profile,
+        realtime=args.realtime,
     )
     log = log_path_from_args(args, "soak")
     rep = run_soak(

@@ -44,7 +44,13 @@ def emulator_main(
     if inject is not None:
         from hil.faultplan import NodeInjection
 
-        inj = NodeInjection("robot", inject["spec"], inject.get("shared"), gate=inject.get("gate"))
+        inj = NodeInjection(
+            "robot",
+            inject["spec"],
+            inject.get("shared"),
+            gate=inject.get("gate"),
+            gate_blocking=inject.get("gate_blocking", True),
+        )
         raw = bus if bus is not None else canlink.open_bus(cfg["bus"], fd=cfg["profile"] == "fd")
         holder: list = []
         bus = inj.wrap_bus(raw, lambda: holder[0].world.t_s if holder else 0.0)
@@ -108,7 +114,11 @@ def emulator_main(
     progress.value = summary["cycles"]
 
 
-def controller_main(cfg: dict, out_dir: str, cell, ready, rec=None, inject=None) -> None:
+def controller_main(cfg: dict, out_dir: str, cell, ready, rec=None, inject=None, go=None) -> None:
+    """Our controller node. ``go`` (an Event, real-time soak restarts): a standby, fully
+    started (bus open, kernels compiled) while another controller still runs; it waits for
+    ``go``, drops what its socket queued meanwhile and joins the running robot at once, as a
+    board that boots in the plan's down time."""
     from controller.law import LawConfig
     from controller.node import ControllerConfig, ControllerNode
 
@@ -137,8 +147,29 @@ def controller_main(cfg: dict, out_dir: str, cell, ready, rec=None, inject=None)
         holder.append(node)
         node.on_cycle = inj.cycle_hook(node, node.on_cycle)
     ready.set()
+
+    def wait_for_go() -> None:
+        """A standby, scheduled as the controller (one step below its real-time priority, so
+        it never delays the running one), until its turn; it drops what its socket queues
+        every 20 ms, so that joining costs almost nothing."""
+        fifo = os.sched_getscheduler(0) == os.SCHED_FIFO
+        prio = os.sched_getparam(0).sched_priority
+        if fifo:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(1, prio - 10)))
+        while not go.wait(0.02):
+            node.drop_queued()
+        if fifo:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        try:  # it started niced (hil.session.Session.start_controller)
+            os.setpriority(os.PRIO_PROCESS, 0, 0)
+        except OSError:
+            pass
+        node.drop_queued()
+        if inj is not None:  # its receiver counts continue those of the ones before
+            inj.base = list(inj.shared)
+
     try:
-        summary = node.run()
+        summary = node.run(before=wait_for_go if go is not None else None)
     finally:
         node.trace.close()
         node.close()

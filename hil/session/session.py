@@ -34,6 +34,19 @@ from hil.session.nodes import (
 RSS_WARMUP_S = 10.0
 
 
+_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+
+
+def cpu_s(pid: int) -> float | None:
+    """CPU time (user + system, s) a process has used so far (from /proc), None if unknown."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) * _TICK_S
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def rss_bytes(pid: int) -> int | None:
     """Resident set size of a process (bytes, from /proc), None if unknown."""
     try:
@@ -86,8 +99,10 @@ class Session:
         self.ctrl: mp.Process | None = None
         self.t0: float | None = None
         self.controllers_started = 0
-        #: per node: (simulated s, RSS bytes) after the warm-up, and the last sample
-        self.rss: dict[str, dict[str, tuple[float, int] | None]] = {
+        self.standby: mp.Process | None = None
+        self._events: dict[int, tuple] = {}
+        #: per node: (simulated s, RSS bytes, CPU s) after the warm-up, and the last sample
+        self.rss: dict[str, dict[str, tuple[float, int, float] | None]] = {
             n: {"start": None, "end": None} for n in ("robot", "controller")
         }
 
@@ -121,21 +136,36 @@ class Session:
 
     # -- nodes ----------------------------------------------------------------------------
     def start_controller(
-        self, ctrl_cfg: dict, *, inject: dict | None = None, own_queue: bool = False
+        self,
+        ctrl_cfg: dict,
+        *,
+        inject: dict | None = None,
+        own_queue: bool = False,
+        standby: bool = False,
     ) -> mp.Process:
         """Start our controller node and wait (up to 120 s) until it listens. Each one started
-        spools its trace to a file of its own (CONTROLLER_FILE)."""
+        spools its trace to a file of its own (CONTROLLER_FILE).
+
+        ``standby``: start it beside the running one, on the controller's CPU and niced, and
+        keep it waiting (a real-time restart: :meth:`activate` makes it the controller at the
+        planned instant, however long a controller takes to start). Returns the process."""
         n = self.controllers_started
         self.controllers_started += 1
         trace_path = os.path.join(self.out_dir, CONTROLLER_FILE.format(n=n))
         ctrl_cfg = {**ctrl_cfg, "trace_path": trace_path}
-        ready = self._ctrl_ready = self.ctx.Event()
+        ready = self.ctx.Event()
+        go = self.ctx.Event() if standby else None
         p = self.ctx.Process(
             target=controller_main,
-            args=(ctrl_cfg, self.out_dir, self.cell, ready, self.rec(own_queue), inject),
+            args=(ctrl_cfg, self.out_dir, self.cell, ready, self.rec(own_queue), inject, go),
             daemon=True,
         )
         p.start()
+        if standby:  # behind the running nodes while it starts (then it pins itself)
+            try:
+                os.setpriority(os.PRIO_PROCESS, p.pid, 10)
+            except OSError:
+                pass
         t_start = time.perf_counter()
         while not ready.wait(0.5):
             if not p.is_alive() or time.perf_counter() - t_start > 120:
@@ -143,6 +173,19 @@ class Session:
                 raise UserError(
                     f"controller process did not start within 120 s (exit code {p.exitcode})"
                 )
+        self._events[p.pid] = (ready, go)  # kept: the child holds them
+        if standby:
+            self.standby = p
+        else:
+            self.ctrl = p
+        return p
+
+    def activate(self) -> mp.Process:
+        """Make the standby controller the controller: it joins the robot now."""
+        p, self.standby = self.standby, None
+        if p is None:
+            raise RuntimeError("Session.activate: no standby controller")
+        self._events[p.pid][1].set()
         self.ctrl = p
         return p
 
@@ -234,17 +277,22 @@ class Session:
         for name, p in (("robot", self.emu), ("controller", self.ctrl)):
             if p is None or not p.is_alive():
                 continue
-            b = rss_bytes(p.pid)
-            if b is None:
+            b, c = rss_bytes(p.pid), cpu_s(p.pid)
+            if b is None or c is None:
                 continue
             r = self.rss[name]
+            if p.pid != r.get("pid"):  # a restarted controller: add the CPU of the ones before
+                r["pid"], r["cpu_base"] = p.pid, r["end"][2] if r["end"] is not None else 0.0
+            c += r["cpu_base"]
             if r["start"] is None and sim_s >= RSS_WARMUP_S:
-                r["start"] = (sim_s, b)
-            r["end"] = (sim_s, b)
+                r["start"] = (sim_s, b, c)
+            r["end"] = (sim_s, b, c)
 
     def memory_report(self) -> dict:
-        """Each node's RSS after the warm-up and at the end (MB) and its growth (MB per hour
-        of simulated time); None where the run was too short to tell."""
+        """Each node's RSS after the warm-up and at the end (MB), its growth (MB per hour of
+        simulated time) and its CPU time per simulated cycle in between (us, user + system:
+        what the node costs, whatever else the machine runs); None where the run was too short
+        to tell."""
         out = {}
         for name, r in self.rss.items():
             a, b = r["start"], r["end"]
@@ -258,6 +306,11 @@ class Session:
                 "from_s": round(a[0], 1),
                 "to_s": round(b[0], 1),
                 "growth_mb_per_h": round((b[1] - a[1]) / 2**20 / span_h, 1) if span_h else None,
+                "cpu_us_per_cycle": round(
+                    (b[2] - a[2]) / ((b[0] - a[0]) / self.contract.cycle_s) * 1e6, 1
+                )
+                if b[0] > a[0]
+                else None,
             }
         return out
 
@@ -271,7 +324,7 @@ class Session:
 
     def abort(self, extra: tuple = ()) -> None:
         """Kill every process; close what was logged (kept readable)."""
-        for p in (self.emu, self.ctrl, *extra):
+        for p in (self.emu, self.ctrl, self.standby, *extra):
             if p is not None and p.is_alive():
                 p.kill()
         try:
@@ -282,6 +335,10 @@ class Session:
     def stop_controller(self, timeout_s: float = 15.0) -> bool:
         """Wait for the controller to end on its own (it stops when the robot goes quiet);
         kill it after ``timeout_s``. True if it ended on its own."""
+        if self.standby is not None:  # never needed
+            self.standby.kill()
+            self.standby.join(5)
+            self.standby = None
         if self.ctrl is None:
             return True
         self.ctrl.join(timeout_s)
