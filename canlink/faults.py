@@ -12,6 +12,11 @@ Delays are in wall seconds: a transport delay, which in lockstep only costs wall
 
 Every injection is counted in `counts` and reported to `on_event(kind, info)` if given, so a
 soak can reconcile what was injected with what the receivers saw (`canlink.RxStats`).
+
+`ReceiveFaults(bus, ids, make_faulty)` applies the same faults on the receiving side to the
+frames of other senders (``ids``), for a sender this process cannot wrap (a user's controller
+program): the frames go through a FaultyBus into a queue the receiver reads, so what arrives is
+what a faulty transmitter would have put on the wire.
 """
 
 from __future__ import annotations
@@ -347,3 +352,82 @@ class FaultyBus(can.BusABC):
                 else:
                     babble += w.rate
         return silence, babble
+
+
+class _Sink(can.BusABC):
+    """A bus that keeps what is sent to it, for ReceiveFaults."""
+
+    def __init__(self, protocol: can.CanProtocol) -> None:
+        self.frames: list[can.Message] = []
+        self._protocol = protocol
+        self.channel_info = "ReceiveFaults sink"
+        super().__init__(channel=None)
+
+    @property
+    def protocol(self) -> can.CanProtocol:
+        return self._protocol
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.frames.append(msg)
+
+    def _recv_internal(self, timeout: float | None):
+        return None, False
+
+
+class ReceiveFaults(can.BusABC):
+    """Faults of another node's transmitter, applied on this node's receive side (see the
+    module doc). ``make_faulty(sink)`` builds the FaultyBus around the sink; frames whose ID is
+    not in ``ids`` pass untouched; sent frames go straight to ``bus``."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        ids,
+        make_faulty: Callable[[can.BusABC], FaultyBus],
+    ) -> None:
+        self.bus = bus
+        self.ids = frozenset(int(i) for i in ids)
+        self._sink = _Sink(getattr(bus, "protocol", can.CanProtocol.CAN_FD))
+        self.faulty = make_faulty(self._sink)
+        self._ready: list[can.Message] = []
+        self.channel_info = f"ReceiveFaults({getattr(bus, 'channel_info', type(bus).__name__)})"
+        super().__init__(channel=getattr(bus, "channel", None))
+
+    @property
+    def protocol(self) -> can.CanProtocol:
+        return getattr(self.bus, "protocol", can.CanProtocol.CAN_FD)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.bus.send(msg, timeout)
+
+    def _take(self) -> can.Message | None:
+        self.faulty._flush(time.monotonic())  # delayed or held frames that are due
+        if self._sink.frames:
+            self._ready.extend(self._sink.frames)
+            self._sink.frames.clear()
+        return self._ready.pop(0) if self._ready else None
+
+    def _recv_internal(self, timeout: float | None):
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            got = self._take()
+            if got is not None:
+                return got, False
+            wait = None if deadline is None else max(deadline - time.monotonic(), 0.0)
+            nxt = self.faulty._next_release()
+            if nxt is not None:
+                w = max(nxt - time.monotonic(), 0.0)
+                wait = w if wait is None else min(wait, w)
+            msg = self.bus.recv(timeout=wait)
+            if msg is not None:
+                if msg.arbitration_id in self.ids and not msg.is_error_frame:
+                    self.faulty.send(msg)
+                    continue
+                return msg, False
+            if deadline is not None and time.monotonic() >= deadline:
+                return self._take(), False
+
+    def shutdown(self) -> None:
+        self.faulty._flush(math.inf)
+        self.bus.shutdown()
+        super().shutdown()

@@ -371,6 +371,8 @@ class NodeInjection:
         self.raw_bus = None
         self._clock = None
         self.record_targets = bool(spec.get("record_targets", False))
+        #: robot side: called after a controller restart's gate opened (lockstep)
+        self.on_restart = None
         self.targets: list | None = None
 
     def _rng(self, stream: int) -> np.random.Generator:
@@ -407,6 +409,23 @@ class NodeInjection:
             return bus
         self.fbus = FaultyBus(bus, cfg, self._rng(1), clock=clock, on_event=self.on_event)
         return self.fbus
+
+    def wrap_receive(self, bus, clock, ids):
+        """Apply this node's transmitter faults to its frames (``ids``) where another node
+        receives them (canlink.faults.ReceiveFaults): for a node that runs a program we cannot
+        wrap (``hil soak --controller-cmd``). Returns ``bus`` if the plan faults none."""
+        from canlink.faults import FaultyBus, ReceiveFaults
+
+        self._clock = clock
+        cfg = bus_config(self.plan, self.node, self.episodes)
+        if cfg is None:
+            return bus
+
+        def make(sink):
+            self.fbus = FaultyBus(sink, cfg, self._rng(1), clock=clock, on_event=self.on_event)
+            return self.fbus
+
+        return ReceiveFaults(bus, ids, make)
 
     def attach_robot(self, node) -> None:
         """Wrap the robot's sensor models and servo bank with this plan's episodes."""
@@ -468,6 +487,8 @@ class NodeInjection:
             self.publish_rx(rx, stats.cycles)
             if gates and args[0] in gates:
                 self._wait_gate(gates[args[0]])
+                if gates[args[0]] == GATE_RESTART and self.on_restart is not None:
+                    self.on_restart()
 
         return hook
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import threading
 import time
 from collections.abc import Callable
@@ -34,6 +35,7 @@ from hil.faultplan import (
 )
 from hil.metrics import SLOPE_WARMUP_S, summarise
 from hil.session import RunConfig, Session, node_configs, validate
+from hil.session.external import controller_argv
 from hil.soak_verdict import (
     check_logs,
     deadline_misses,
@@ -98,6 +100,9 @@ class SoakConfig:
     #: 1 kHz on the wall clock, the nodes scheduled as in `hil run --realtime`; controller
     #: kills do not pause the robot (a standby controller joins at the planned instant)
     realtime: bool = False
+    #: A controller program in place of ours (`hil soak --controller-cmd`, placeholders in
+    #: hil.session.external.controller_argv); None: ours (``controller``).
+    controller_cmd: str | None = None
 
     def run_config(self) -> RunConfig:
         """The RunConfig of the same nodes (what the soak shares with `hil run`)."""
@@ -125,13 +130,14 @@ GATE_PRIORITY = 30
 
 class _RealtimeGates(threading.Thread):
     """Real time: acts on the robot's kill gate within a millisecond (the robot never waits):
-    SIGKILL the controller at a kill's start cycle, make the standby the controller at its end
-    cycle, then start the standby of the next kill."""
+    SIGKILL the controller at a kill's start cycle, ``restart()`` at its end cycle (make the
+    standby the controller, or start the controller program), then ``prepare()`` the next
+    kill's (None: nothing to prepare)."""
 
-    def __init__(self, session: Session, gate, pending: list, kill_log: list, start_standby):
+    def __init__(self, session: Session, gate, pending: list, kill_log: list, restart, prepare):
         super().__init__(daemon=True, name="soak-gates")
         self.s, self.gate, self.pending, self.kill_log = session, gate, pending, kill_log
-        self.start_standby = start_standby
+        self.restart, self.prepare = restart, prepare
         self.episode = None
         self.dead: list = []
         self.error: str | None = None
@@ -156,17 +162,12 @@ class _RealtimeGates(threading.Thread):
                     self.kill_log.append({"t_s": e.start_s, "label": e.label})
                     self.gate[0] = GATE_OPEN
                 elif g == GATE_RESTART and self.episode is not None:
-                    if self.s.standby is None:
-                        raise RuntimeError(
-                            "no controller ready: kills closer together than a controller's "
-                            "start-up"
-                        )
-                    self.s.activate()
+                    self.restart()
                     self.kill_log[-1]["restart_t_s"] = self.episode.end_s
                     self.gate[0] = GATE_OPEN
                     self.episode = None
-                    if self.pending:
-                        self.start_standby()
+                    if self.pending and self.prepare is not None:
+                        self.prepare()
                 else:
                     time.sleep(0.0005)
         except Exception as exc:  # reported as a hang: the run cannot go on as planned
@@ -219,11 +220,19 @@ def run_soak(
         "seed": cfg.seed,
         "record_targets": cfg.record_targets,
     }
+    argv = None
+    if cfg.controller_cmd is not None:
+        argv = controller_argv(cfg.controller_cmd, cfg.bus, cfg.profile)
+        if shutil.which(argv[0]) is None:
+            raise UserError(
+                f"--controller-cmd: {argv[0]!r} is not an executable program (a path or a "
+                "name on PATH)"
+            )
     s = Session(
         cfg.profile,
         cfg.duration_s,
         out_dir=out_dir,
-        with_oracle=cfg.controller == "sesc-oracle",
+        with_oracle=cfg.controller == "sesc-oracle" and argv is None,
         notify=notify,
     )
     ctx = s.ctx
@@ -256,10 +265,25 @@ def run_soak(
 
     rogue = rogue_stop = None
     rogue_counts = ctx.Array("q", 2, lock=False)  # forged, replayed
+
+    def activate_standby() -> None:
+        if s.standby is None:
+            raise RuntimeError("no controller ready: kills closer together than its start-up")
+        s.activate()
+
+    def prepare_standby() -> None:
+        start_controller([0] * len(COUNTERS), standby=True)
+
+    def restart_program() -> None:
+        s.start_external(argv)
+
     try:
-        start_controller([0] * len(COUNTERS))
-        if cfg.realtime and kills:  # the first restart's controller, started ahead
-            start_controller([0] * len(COUNTERS), standby=True)
+        if argv is not None:  # the user's controller program
+            s.start_external(argv)
+        else:
+            start_controller([0] * len(COUNTERS))
+            if cfg.realtime and kills:  # the first restart's controller, started ahead
+                prepare_standby()
         if cfg.rogue:
             from hil.rogue import rogue_main
 
@@ -280,6 +304,8 @@ def run_soak(
         "shared": sh_robot,
         "gate": gate,
         "gate_blocking": not cfg.realtime,
+        # a program's transmitter faults are injected where the robot receives its frames
+        "peer": {"shared": sh_ctrl} if argv is not None else None,
     }
     s.start_emulator(emu_cfg, inject=robot_inject, wire=cfg.wire_timing)
     watchdog = cfg.watchdog_s or 40.0 * cfg.duration_s + 300.0
@@ -290,9 +316,10 @@ def run_soak(
 
     gates = None
     if cfg.realtime and kills:
-        gates = _RealtimeGates(
-            s, gate, pending, kill_log, lambda: start_controller([0] * len(COUNTERS), True)
-        )
+        if argv is not None:
+            gates = _RealtimeGates(s, gate, pending, kill_log, restart_program, None)
+        else:
+            gates = _RealtimeGates(s, gate, pending, kill_log, activate_standby, prepare_standby)
         gates.start()
 
     def on_poll(k: int, elapsed: float) -> str | None:
@@ -311,7 +338,10 @@ def run_soak(
             gate[0] = GATE_OPEN
         elif gate[0] == GATE_RESTART:
             time.sleep(state["episode"].down_s)
-            start_controller(list(sh_ctrl))
+            if argv is not None:
+                restart_program()
+            else:
+                start_controller(list(sh_ctrl))
             kill_log[-1]["restart_t_s"] = state["episode"].end_s
             gate[0] = GATE_OPEN
             state["last_change"] = time.perf_counter()
@@ -399,7 +429,9 @@ def run_soak(
         "realtime_factor": round(metrics["sim_time_s"] / wall, 3) if wall > 0 else None,
         "seed": cfg.seed,
         "ramp": cfg.ramp,
-        "controller": cfg.controller,
+        "controller": cfg.controller if argv is None else "external",
+        "controller_cmd": argv,
+        "controller_output": s.ctrl.output_tail() if argv is not None else None,
         "secoc": cfg.secoc_key is not None,
         "rogue": rogue_frames if cfg.rogue else None,
         "metrics": metrics,
@@ -452,7 +484,9 @@ def run_soak(
         "slope_error": (
             slope is not None and slope <= c["slope_error_max_deg"],
             f"max {slope} deg (bound {c['slope_error_max_deg']} deg)",
-        ),
+        )
+        if argv is None
+        else (True, "not judged: a controller program's slope estimate is not on the bus"),
         "frames_reconciled": (recon["ok"], "; ".join(recon["unexplained"]) or "all explained"),
         "fault_responses": (
             all(r["ok"] for r in responses),

@@ -167,6 +167,8 @@ class EmulatorNode:
         self._early: canlink.CommandPacket | None = None  # pipelined: next cycle's command
         self._early_arrived_s = self._arrived_s = math.nan
         self._status_ready: tuple[int, list] = (-1, [])  # ROBOT_STATUS encoded ahead
+        self._rejoin = False  # see rejoin()
+        self._last_frames: list[can.Message] = []  # SYNC(k) and its frames, as last sent
         #: streaming timing of every cycle k (s): the robot's work from SYNC(k) to the next
         #: sensors ready, the arrival of the answer to SYNC(k) after it (NaN: none), and the
         #: SYNC period; bounded memory however long the run (canlink.stats.LogHistogram)
@@ -310,13 +312,33 @@ class EmulatorNode:
         wait = cfg.lockstep_timeout_s if stats.connected else cfg.connect_timeout_s
         if self._missed_in_row >= cfg.missed_before_fast:
             wait = min(wait, cfg.lost_timeout_s)  # the controller is gone, not slow
-        cmd = self._bus_call(self._wait_command, cycle, wait)
+        if self._rejoin:
+            self._rejoin = False
+            cmd = self._bus_call(self._await_rejoin, cycle)
+        else:
+            cmd = self._bus_call(self._wait_command, cycle, wait)
         if cmd is None:
             stats.commands_timed_out += 1
             self._missed_in_row += 1
         else:
             self._missed_in_row = 0
         return cmd
+
+    def rejoin(self) -> None:
+        """Lockstep: a controller (re)starts now. The next wait for a command sends the last
+        SYNC and its sensor frames again every START_RESEND_S until it answers (up to the
+        connect timeout), as at the start: a program that takes a while to listen finds the
+        robot where it left it, whatever its start-up time."""
+        self._rejoin = True
+
+    def _await_rejoin(self, cycle: int) -> canlink.CommandPacket | None:
+        deadline = time.monotonic() + self.cfg.connect_timeout_s
+        while True:
+            wait = min(START_RESEND_S, deadline - time.monotonic())
+            cmd = self._wait_command(cycle, max(wait, 0.0))
+            if cmd is not None or self._stop or time.monotonic() >= deadline:
+                return cmd
+            self._send(self._last_frames)
 
     def _await_start(self, frames: list[can.Message]) -> tuple[canlink.CommandPacket | None, float]:
         """Real time, tick 1: wait (up to the connect timeout) for the answer to SYNC(0), as
@@ -456,6 +478,7 @@ class EmulatorNode:
                 ready = self._status_ready
                 frames = frames + (ready[1] if ready[0] == k else self._status_frames(k))
             self._send(frames)
+            self._last_frames = frames
             if k == 0:
                 start_frames = frames
             if not delay:  # strict lockstep: the answer to SYNC(k), applied at once

@@ -31,6 +31,8 @@ EXAMPLES = """examples:
   hil soak --profile classic --duration 20    # classic CAN, its roll-only ramp
   hil soak --duration 10m --live 8765         # watch it in Foxglove/Lichtblick as it goes
   hil soak --duration 10m --realtime          # 1 kHz on the wall clock, as on a HIL rig
+  hil soak --duration 60 --controller-cmd "./my_ctrl --bus {bus}"   # soak YOUR controller
+  hil soak --bus socketcan:vcan0 --controller-cmd "examples/c_controller/hoap3_ctrl {interface}"
 
 criteria (one JUnit testcase each): never_fell, com_error, slope_error, frames_reconciled,
 fault_responses, no_crash_no_hang, log_intact; with --realtime also deadline_misses (ticks
@@ -83,6 +85,15 @@ def register(sub) -> None:
         "--rogue",
         action="store_true",
         help="add a rogue node injecting forged and replayed joint commands",
+    )
+    p.add_argument(
+        "--controller-cmd",
+        metavar="CMD",
+        help="run this program as the controller node instead of ours (its output goes to the "
+        "run folder); {bus} is replaced by the bus spec, {interface} by what follows its kind "
+        "(vcan0), {port} by the udp_multicast port, {profile} by fd/classic. The soak kills "
+        "and restarts it for the plan's kill episodes and judges it from the robot's side "
+        "and the bus (the slope estimate is not judged)",
     )
     p.add_argument(
         "--realtime",
@@ -162,6 +173,7 @@ def run(args) -> int:
         pipeline=args.pipeline,
         profile=args.profile,
         realtime=args.realtime,
+        controller_cmd=args.controller_cmd,
     )
     log = log_path_from_args(args, "soak")
     rep = run_soak(

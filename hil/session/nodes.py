@@ -30,15 +30,31 @@ def emulator_main(
 ) -> None:
     from robot_emu.node import EmulatorConfig, EmulatorNode
 
-    # --- recording (hil/recording): tap the robot's bus and its cycle hook ---
+    contract = canlink.load_contract(profile=cfg["profile"])
     tel = bus = None
+    # --- faults of a controller program's transmitter (hil soak --controller-cmd): applied
+    # where the robot receives its frames, below the tap (the log shows what the wire carried)
+    peer_inj = None
+    if inject is not None and inject.get("peer") is not None:
+        from hil.faultplan import NodeInjection
+
+        peer = inject["peer"]
+        peer_inj = NodeInjection("controller", inject["spec"], peer["shared"])
+        holder_p: list = []
+        ids = [s.frame_id for s in contract.specs.values() if s.sender != "ROBOT"]
+        bus = peer_inj.wrap_receive(
+            canlink.open_bus(cfg["bus"], fd=contract.is_fd),
+            lambda: holder_p[0].world.t_s if holder_p else 0.0,
+            ids,
+        )
+    # --- recording (hil/recording): tap the robot's bus and its cycle hook ---
     if rec is not None:
         from hil.recording import TapBus, Telemetry, emulator_hook
 
-        contract = canlink.load_contract(profile=cfg["profile"])
         tel = Telemetry(rec[0], rec[1], source="emulator", blocking=cfg["mode"] == "lockstep")
         own = [s.frame_id for s in contract.specs.values() if s.sender == "ROBOT"]
-        bus = TapBus(canlink.open_bus(cfg["bus"], fd=contract.is_fd), tel, own)
+        raw = bus if bus is not None else canlink.open_bus(cfg["bus"], fd=contract.is_fd)
+        bus = TapBus(raw, tel, own)
     # --- faults (hil/faultplan): wrap the bus, the sensor models and the servos ---
     inj = None
     if inject is not None:
@@ -62,7 +78,6 @@ def emulator_main(
     if wire is not None:
         from canlink.wiretime import LockstepWireBus
 
-        contract = canlink.load_contract(profile=cfg["profile"])
         raw = bus if bus is not None else canlink.open_bus(cfg["bus"], fd=contract.is_fd)
         bus = wire_bus = LockstepWireBus(raw, contract, **wire)
     # the truth trace is spooled into the session's folder as the run goes (flat memory)
@@ -75,6 +90,9 @@ def emulator_main(
         holder.append(node)
         inj.attach_robot(node)
         node.on_cycle = inj.cycle_hook(node, node.on_cycle)
+        if peer_inj is not None:  # a controller program restarted by the soak: SYNC and
+            holder_p.append(node)  # sensors again until its first answer (EmulatorNode.rejoin)
+            inj.on_restart = node.rejoin
     if cell is not None:
         node.on_truth = oracle.writer(cell)
     if timing is not None:  # the early timing report (runner.warn_if_tight)
@@ -106,6 +124,8 @@ def emulator_main(
             inj.publish_rx(node.rx, node.stats.cycles)  # the frames of the last period too
             inj.save(os.path.join(out_dir, "faults_robot.json"))
             inj.close(own_inner=tel is None)
+        if peer_inj is not None:
+            peer_inj.save(os.path.join(out_dir, "faults_controller.json"))
         if tel is not None:  # recording
             tel.close()
             bus.shutdown()

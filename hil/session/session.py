@@ -100,6 +100,7 @@ class Session:
         self.t0: float | None = None
         self.controllers_started = 0
         self.standby: mp.Process | None = None
+        self.externals: list = []  # controller programs started (hil soak --controller-cmd)
         self._events: dict[int, tuple] = {}
         #: per node: (simulated s, RSS bytes, CPU s) after the warm-up, and the last sample
         self.rss: dict[str, dict[str, tuple[float, int, float] | None]] = {
@@ -179,6 +180,18 @@ class Session:
         else:
             self.ctrl = p
         return p
+
+    def start_external(self, argv: list[str]):
+        """Start a controller program (hil.session.external.ExternalController) as the
+        controller; its output goes to controller-N.log in the session's folder. It is not
+        waited for: the robot's start (and rejoin) handshake waits for its first answer."""
+        from hil.session.external import ExternalController
+
+        n = self.controllers_started
+        self.controllers_started += 1
+        self.ctrl = ExternalController(argv, os.path.join(self.out_dir, f"controller-{n}.log"))
+        self.externals.append(self.ctrl)
+        return self.ctrl
 
     def activate(self) -> mp.Process:
         """Make the standby controller the controller: it joins the robot now."""
