@@ -1,8 +1,10 @@
-"""`hil campaign`: spec parsing, bad input, results table and plot, a tiny real campaign."""
+"""`hil campaign` and run_cells: spec parsing, bad input, results table and plot, a tiny real
+local campaign interrupted (tests/test_campaign_dask.py: the Dask cluster)."""
 
 from __future__ import annotations
 
 import csv
+import json
 import os
 import subprocess
 import sys
@@ -11,14 +13,17 @@ import pytest
 
 from hil.campaign import (
     COLUMNS,
+    GROUP,
     CampaignError,
+    cell_args,
     parse_campaign,
     row,
-    run_campaign,
-    soak_argv,
+    run_cells,
+    ship_files,
     summary_png,
     write_results,
 )
+from hil.campaign_run import FILE_MARK, soak_command
 
 
 def test_matrix_is_the_product_with_one_port_per_run():
@@ -35,10 +40,69 @@ def test_matrix_is_the_product_with_one_port_per_run():
         for b in (0, 1, 2)
         for f in ("none", "default")
     }
-    argv = soak_argv(c, runs[3], "/tmp/x")
+    args = cell_args(c, runs[3])
+    assert args[args.index("--seed") + 1] == str(runs[3].seed)
+    assert args[args.index("--faults") + 1] == runs[3].faults
+    argv = soak_command(args, runs[3].bus, "/tmp/x", "run0003", log=False)
+    assert argv[:4] == [sys.executable, "-m", "hil.cli", "soak"]  # this machine's interpreter
     i = argv.index("--bus")
     assert argv[i + 1] == f"udp_multicast:ff11:7079:7468:6f6e:6465:6d6f:6d63:6173@{runs[3].port}"
-    assert "--no-log" in argv and argv[argv.index("--seed") + 1] == str(runs[3].seed)
+    assert argv[argv.index("--report") + 1] == "/tmp/x/run0003.json" and "--no-log" in argv
+    assert argv[argv.index("--junit") + 1] == "/tmp/x/run0003.junit.xml"
+
+
+def test_client_files_are_shipped_with_the_cell(tmp_path):
+    """--faults FILE, --ramp csv:FILE, --secoc-key @FILE are read on the client."""
+    (tmp_path / "p.toml").write_text('name = "p"\n')
+    (tmp_path / "r.csv").write_text("t_s,roll_deg,pitch_deg\n0,0,0\n")
+    (tmp_path / "k").write_text("00" * 16)
+    args = ["--faults", str(tmp_path / "p.toml"), f"--ramp=csv:{tmp_path / 'r.csv'}",
+            "--secoc-key", f"@{tmp_path / 'k'}", "--faults", "default", "--seed", "3"]  # fmt: skip
+    new, files = ship_files(args, "cell 0")
+    assert new == ["--faults", FILE_MARK % 0, f"--ramp=csv:{FILE_MARK % 1}", "--secoc-key",
+                   "@" + FILE_MARK % 2, "--faults", "default", "--seed", "3"]  # fmt: skip
+    assert [(b, d) for b, d, _ in files] == [
+        ("p.toml", b'name = "p"\n'), ("r.csv", b"t_s,roll_deg,pitch_deg\n0,0,0\n"),
+        ("k", b"00" * 16),
+    ]  # fmt: skip
+    with pytest.raises(CampaignError, match="cell 0: --faults '/no/plan.toml': cannot read"):
+        ship_files(["--faults", "/no/plan.toml"], "cell 0")
+
+
+@pytest.mark.parametrize(
+    "kw, what",
+    [
+        ({"cells": [["--bus", "x"]]}, "cell 0: --bus is set by the campaign"),
+        ({"cells": [["--duration", "2"], ["--log=a.mcap"]]}, "cell 1: --log is set"),
+        ({"cells": ["--duration 2"]}, "cell 0: a list of `hil soak` arguments"),
+        ({"cells": [[], []], "names": ["a", "a"]}, "names: 2 distinct names"),
+        ({"cells": [[]], "log": True}, "log = true needs out"),
+        ({"cells": [[]], "workers": 0}, "workers 0"),
+        ({"cells": [[]], "port_base": 80}, "port_base 80"),
+        ({"cells": [[]], "out": "nosuchproto://x/y"}, "--out 'nosuchproto://x/y': cannot write"),
+    ],
+)
+def test_run_cells_refuses_bad_input_before_running_anything(kw, what, tmp_path):
+    with pytest.raises(CampaignError) as exc:
+        run_cells(**kw, show_progress=False)
+    assert what in str(exc.value) and "\n" not in str(exc.value), exc.value
+
+
+def test_a_failing_cell_is_a_row_with_the_soaks_one_line_error(tmp_path):
+    """A cell the soak itself refuses: its row has exit code 2 and the soak's error line."""
+    port = 33000 + 20 * (os.getpid() % 90) + 19
+    got = []
+    res = run_cells(
+        [["--duration", "2", "--ramp", "nonsense:"]], port_base=port, out=str(tmp_path / "o"),
+        show_progress=False, on_result=got.append,
+    )  # fmt: skip
+    assert got == res and len(res) == 1
+    r = res[0]
+    assert r["exit_code"] == 2 and r["report"] is None and r["attempts"] == 1, r
+    assert r["error"].startswith("hil soak: error: ") and "nonsense" in r["error"], r
+    assert "\n" not in r["error"] and r["bus"] == f"udp_multicast:{GROUP}@{port}"
+    assert r["worker"] == "local" and r["python"] == sys.executable
+    assert not [p for p in (tmp_path / "o").iterdir() if p.name.startswith(".hil-")]
 
 
 def test_fault_plan_paths_are_relative_to_the_spec(tmp_path):
@@ -100,26 +164,6 @@ def test_address_without_dask_is_a_one_line_error(tmp_path):
     assert p.returncode == 2 and "dask" in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
-def test_a_campaign_runs_on_a_dask_cluster(tmp_path):
-    """A real dask.distributed scheduler and worker on 127.0.0.1 run a 2-cell matrix."""
-    distributed = pytest.importorskip("dask.distributed")
-    port = 20000 + (os.getpid() * 11 + 3000) % 20000
-    c = parse_campaign(f'duration = "1"\nseeds = [0, 1]\nfaults = ["none"]\nport_base = {port}\n')
-    with distributed.LocalCluster(
-        n_workers=1,
-        threads_per_worker=2,
-        processes=False,
-        protocol="tcp",
-        host="127.0.0.1",
-        dashboard_address=None,
-    ) as cluster:
-        rows = run_campaign(c, str(tmp_path / "out"), address=cluster.scheduler_address)
-    assert [r["seed"] for r in rows] == [0, 1]
-    assert all(r["error"] == "" and r["sim_time_s"] == 1.0 for r in rows), rows
-    with open(tmp_path / "out" / "results.csv") as f:
-        assert [g["seed"] for g in csv.DictReader(f)] == ["0", "1"]
-
-
 def test_results_table_and_plot_are_written(tmp_path):
     c = parse_campaign('seeds = [0, 1]\nfaults = ["none"]\n')
     reps = [
@@ -145,24 +189,85 @@ def test_results_table_and_plot_are_written(tmp_path):
     assert os.path.getsize(tmp_path / "s.png") > 1000
 
 
+def _soak_session(port: int) -> int | None:
+    """Session id of the guard of the soak on `port` once its emulator and controller run."""
+    for d in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{d}/cmdline", "rb") as f:
+                cmd = f.read().replace(b"\0", b" ").decode()
+            with open(f"/proc/{d}/stat") as f:
+                sid = int(f.read().rsplit(")", 1)[1].split()[3])
+        except (OSError, ValueError):
+            continue
+        if "hil.cli soak" in cmd and "guard" not in cmd and f"@{port} " in cmd:
+            return sid if len(_session(sid)) >= 4 else None
+    return None
+
+
+def _session(sid: int) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{d}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except (OSError, ValueError):
+            continue
+        if int(fields[3]) == sid and fields[0] != "Z":
+            out.append(int(d))
+    return out
+
+
 @pytest.mark.slow
-def test_a_tiny_campaign_runs_two_soaks_in_parallel(tmp_path):
+def test_a_local_campaign_interrupted_keeps_its_finished_rows(tmp_path):
+    """Three 2 s runs, two at a time, then Ctrl-C during the third: exit 130, the two finished
+    rows with their reports, JUnit and logs kept, the third soak's processes gone."""
+    import signal
+    import time
+    import xml.etree.ElementTree as ET
+
     spec = tmp_path / "c.toml"
-    port = 20000 + (os.getpid() * 7 + 9000) % 20000
+    port = 33000 + 20 * (os.getpid() % 90) + 15
     spec.write_text(
-        f'duration = "2"\nseeds = [0, 1]\nfaults = ["none"]\nworkers = 2\nport_base = {port}\n'
+        f'duration = "2"\nseeds = [0, 1, 2]\nfaults = ["none"]\nworkers = 2\nport_base = {port}\n'
+        "log = true\n"
     )
     out = tmp_path / "out"
-    p = subprocess.run(
+    p = subprocess.Popen(
         [sys.executable, "-m", "hil.cli", "campaign", str(spec), "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert p.returncode in (0, 1), p.stderr
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        t0, sid = time.monotonic(), None
+        while sid is None and time.monotonic() - t0 < 300 and p.poll() is None:
+            sid = _soak_session(port + 2)
+            time.sleep(0.3)
+        assert sid is not None, p.poll()
+        with open(out / "results.csv") as f:
+            assert [g["seed"] for g in csv.DictReader(f)] == ["0", "1"]
+        p.send_signal(signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    t1 = time.monotonic()
+    while _session(sid) and time.monotonic() - t1 < 5:
+        time.sleep(0.2)
+    assert not _session(sid), "the interrupted soak left processes"
+    assert p.returncode == 130, stderr
+    assert "2/3" in stderr and "2 of 3 runs finished, kept in" in stderr, stderr
     with open(out / "results.csv") as f:
         got = list(csv.DictReader(f))
     assert [g["seed"] for g in got] == ["0", "1"]
     assert all(g["error"] == "" and float(g["sim_time_s"]) == 2.0 for g in got), got
-    assert (out / "summary.png").exists() and (out / "run0000.json").exists()
-    assert p.returncode == (0 if all(g["passed"] == "True" for g in got) else 1)
+    assert all(g["worker"] == "local" and g["attempts"] == "1" for g in got)
+    assert (out / "summary.png").exists()
+    for g in got:
+        name = f"run{int(g['run']):04d}"
+        rep = json.loads((out / f"{name}.json").read_text())
+        assert rep["seed"] == int(g["seed"]) and g["log"] == str(out / f"{name}.mcap")
+        assert os.path.getsize(out / f"{name}.mcap") > 10000
+        cases = [c.get("name") for c in ET.parse(out / f"{name}.junit.xml").iter("testcase")]
+        assert cases == list(rep["criteria"])
+        assert f"run {int(g['run']) + 1}/3 " in stdout
+    assert not (out / "run0002.json").exists()
+    assert not [q for q in out.iterdir() if q.name.startswith(".hil-")]  # scratch removed
