@@ -451,7 +451,8 @@ def run_cells(
     exit_code (soak exit status: 0 pass, 1 a criterion failed, 2 bad input; None if it did
     not end by itself), error ('' or one line), report (the soak's --report JSON, or None),
     worker ('local' or the Dask worker address that produced it), host, python (the
-    interpreter that ran the soak), attempts (Dask: times a worker started it; 2 = rerun once
+    interpreter that ran the soak), guard_pid (on that host; also the session id of every
+    process of the soak), attempts (Dask: times a worker started it; 2 = rerun once
     after a worker died), start_unix_s / end_unix_s (wall-clock interval of the soak
     process), artefacts ({'report', 'junit': path or None, 'log': [paths]}).
     Raises CampaignError on bad input (nothing run), UserError if the cluster cannot be used,
@@ -576,6 +577,7 @@ def _result(t: CellTask, cell, res: dict, attempts: int, dest: _Out | None, port
         "worker": res.get("worker"),
         "host": res.get("host"),
         "python": res.get("python"),
+        "guard_pid": res.get("pid"),
         "attempts": attempts,
         "start_unix_s": res.get("start_unix_s"),
         "end_unix_s": res.get("end_unix_s"),

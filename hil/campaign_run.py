@@ -256,6 +256,7 @@ def _run_guarded(argv, workdir, task, res, cancelled, w) -> None:
                 if why is not None:
                     _kill_group(p.pid)
                     p.wait()
+                    _wait_gone(p.pid)
                     res["end_unix_s"] = time.time()
                     res["error"] = why
                     return
@@ -347,9 +348,16 @@ def _group_members(pgid: int) -> list[int]:
                 fields = f.read().rsplit(")", 1)[1].split()
         except OSError:
             continue
-        if int(fields[2]) == pgid:
+        if int(fields[2]) == pgid and fields[0] != "Z":
             out.append(int(d))
     return out
+
+
+def _wait_gone(pgid: int, timeout_s: float = 10.0) -> None:
+    """Wait until no live process is left in group `pgid` (SIGKILLed ones take a moment)."""
+    t0 = time.monotonic()
+    while os.path.isdir("/proc") and _group_members(pgid) and time.monotonic() - t0 < timeout_s:
+        time.sleep(0.05)
 
 
 def guard_main(argv: list[str]) -> int:

@@ -105,6 +105,20 @@ def test_a_failing_cell_is_a_row_with_the_soaks_one_line_error(tmp_path):
     assert not [p for p in (tmp_path / "o").iterdir() if p.name.startswith(".hil-")]
 
 
+def test_a_cell_over_its_timeout_is_killed_with_its_processes(tmp_path):
+    """timeout_s kills the soak's whole process group: a row with the error, nothing left."""
+    import time
+
+    port = 33000 + 20 * (os.getpid() % 90) + 18
+    t0 = time.monotonic()
+    (r,) = run_cells([["--duration", "60", "--faults", "none"]], port_base=port, timeout_s=4,
+                     show_progress=False)  # fmt: skip
+    assert 4 <= time.monotonic() - t0 < 30
+    assert r["error"] == "timed out after 4 s (timeout_s)" and r["exit_code"] is None, r
+    assert r["report"] is None and r["end_unix_s"] - r["start_unix_s"] >= 4
+    assert r["guard_pid"] and not _session(r["guard_pid"])
+
+
 def test_fault_plan_paths_are_relative_to_the_spec(tmp_path):
     (tmp_path / "p.toml").write_text('name = "p"\n')
     c = parse_campaign('faults = ["p.toml"]\n', "spec.toml", str(tmp_path))

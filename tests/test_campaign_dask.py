@@ -164,10 +164,11 @@ def _wait_workers(address: str, n: int, procs, timeout_s: float = 90) -> dict:
     raise RuntimeError(f"{n} workers did not join {address} within {timeout_s} s")
 
 
-def _stop(*procs: subprocess.Popen) -> None:
+def _stop(*procs: subprocess.Popen, kill: bool = False) -> None:
+    """End processes this module started (SIGKILL for workers: their soaks die with them)."""
     for p in procs:
         if p.poll() is None:
-            p.terminate()
+            p.kill() if kill else p.terminate()
     for p in procs:
         try:
             p.wait(20)
@@ -199,7 +200,8 @@ def cluster(tmp_path_factory):
             "logs": logs,
         }
     finally:
-        _stop(*workers.values(), sched)
+        _stop(*workers.values(), kill=True)
+        _stop(sched)
 
 
 def _run_cli(args, cwd, timeout=600):
@@ -286,7 +288,8 @@ def test_no_workers_then_workers_of_another_contract_are_refused(tmp_path, tmp_p
         assert f"dbc fd {mine['dbc fd']}" not in err[0].split(addrs["dbc"])[1], err
         assert not (tmp_path / "client" / "results.csv").exists()
     finally:
-        _stop(*workers, sched)
+        _stop(*workers, kill=True)
+        _stop(sched)
 
 
 def test_a_2x2_campaign_without_shared_disk(cluster, tmp_path):
