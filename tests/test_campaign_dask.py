@@ -342,6 +342,53 @@ def test_a_2x2_campaign_without_shared_disk(cluster, tmp_path):
     print(f"2x2 campaign on 2 workers: {wall:.1f} s wall; load {os.getloadavg()}")
 
 
+def _soak_on(port: int, nannies) -> tuple[int, int] | None:
+    """(soak pid, nanny pid) of the soak on `port` once its emulator and controller run."""
+    for pid in _pids():
+        cmd = _cmdline(pid)
+        if "hil.cli soak" in cmd and "guard" not in cmd and f"@{port} " in cmd:
+            kids = [q for q in _pids() if (s := _stat(q)) is not None and s[0] == pid]
+            up = [n for n in _ancestors(pid) if n in nannies]
+            if len(kids) >= 2 and up:
+                return pid, up[0]
+    return None
+
+
+def test_ctrl_c_of_the_client_stops_the_soaks_on_the_workers(cluster):
+    """SIGINT to `hil campaign --address` mid-soak: exit 130, and the worker kills the soak's
+    process group (Dask cancels the task; the running soak sees the campaign's cancel event)."""
+    client_dir = cluster["client"] / "ctrl-c"
+    client_dir.mkdir()
+    port = SOAK_PORT + 6
+    spec = client_dir / "c.toml"
+    spec.write_text(f'duration = "60"\nfaults = ["none"]\nport_base = {port}\n')
+    p = subprocess.Popen(
+        [sys.executable, "-m", "hil.cli", "campaign", str(spec), "--address", cluster["address"],
+         "--out", str(client_dir / "out")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=client_dir,
+    )  # fmt: skip
+    nannies = {q.pid for q in cluster["procs"].values()}
+    try:
+        t0, found = time.monotonic(), None
+        while found is None and time.monotonic() - t0 < 120 and p.poll() is None:
+            found = _soak_on(port, nannies)
+            time.sleep(0.3)
+        assert found is not None, p.poll()
+        sid = _stat(_stat(found[0])[0])[1]
+        p.send_signal(signal.SIGINT)
+        _out, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, err
+    assert "0 of 1 runs finished" in err, err
+    t1 = time.monotonic()
+    while _in_session(sid) and time.monotonic() - t1 < 15:
+        time.sleep(0.2)
+    assert not _in_session(sid), [_cmdline(q) for q in _in_session(sid)]
+    assert all(q.poll() is None for q in cluster["procs"].values())  # the workers stay up
+
+
 def test_a_killed_worker_costs_one_rerun_and_leaves_no_soak(cluster, tmp_path_factory):
     """run_cells on Dask with a file:// store both sides see; one worker is SIGKILLed while it
     runs a soak: every cell has its row, the lost cell ran twice (rerun once, on the other
@@ -372,13 +419,8 @@ def test_a_killed_worker_costs_one_rerun_and_leaves_no_soak(cluster, tmp_path_fa
     victim = soak = None
     t0 = time.monotonic()
     while victim is None and time.monotonic() - t0 < 180 and th.is_alive():
-        for pid in _pids():
-            cmd = _cmdline(pid)
-            if "hil.cli soak" in cmd and "guard" not in cmd and f"@{port_base} " in cmd:
-                kids = [q for q in _pids() if (s := _stat(q)) is not None and s[0] == pid]
-                up = [n for n in _ancestors(pid) if n in nannies]
-                if len(kids) >= 2 and up:  # emulator and controller are running
-                    victim, soak = up[0], pid
+        if (found := _soak_on(port_base, nannies)) is not None:
+            soak, victim = found
         time.sleep(0.3)
     assert victim is not None, box
     time.sleep(0.3)  # mid-soak: the 4 s soak has seconds of wall time to go
