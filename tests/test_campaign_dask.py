@@ -287,6 +287,19 @@ def test_no_workers_then_workers_of_another_contract_are_refused(tmp_path, tmp_p
         assert f"{addrs['dbc']} " in err[0], err
         assert f"dbc fd {mine['dbc fd']}" not in err[0].split(addrs["dbc"])[1], err
         assert not (tmp_path / "client" / "results.csv").exists()
+        # a worker that joins after the check: the run itself refuses, a row and no soak
+        from hil.campaign_run import CellTask, run_cell
+
+        with distributed.Client(address, timeout=30) as c:
+            task = CellTask(index=0, name="cell0000", args=["--duration", "2"], bus="virtual:x",
+                            expect=mine)  # fmt: skip
+            fut = c.submit(run_cell, task, workers=[addrs["vers"]], resources={"soak": 1})
+            r = fut.result(timeout=60)
+        assert r["error"] == (
+            f"worker {addrs['vers']} runs another contract: hoap3-hil 9.9.9 "
+            f"(client {mine['hoap3-hil']})"
+        ), r
+        assert r["start_unix_s"] is None and r["report"] is None  # no soak was started
     finally:
         _stop(*workers, kill=True)
         _stop(sched)
