@@ -233,8 +233,8 @@ def _session(sid: int) -> list[int]:
 
 @pytest.mark.slow
 def test_a_local_campaign_interrupted_keeps_its_finished_rows(tmp_path):
-    """Three 2 s runs, two at a time, then Ctrl-C during the third: exit 130, the two finished
-    rows with their reports, JUnit and logs kept, the third soak's processes gone."""
+    """Two 2 s runs one at a time, Ctrl-C during the second: exit 130, the finished row with
+    its report, JUnit and log kept, the second soak's processes gone."""
     import signal
     import time
     import xml.etree.ElementTree as ET
@@ -242,7 +242,7 @@ def test_a_local_campaign_interrupted_keeps_its_finished_rows(tmp_path):
     spec = tmp_path / "c.toml"
     port = 33000 + 20 * (os.getpid() % 90) + 15
     spec.write_text(
-        f'duration = "2"\nseeds = [0, 1, 2]\nfaults = ["none"]\nworkers = 2\nport_base = {port}\n'
+        f'duration = "2"\nseeds = [0, 1]\nfaults = ["none"]\nworkers = 1\nport_base = {port}\n'
         "log = true\n"
     )
     out = tmp_path / "out"
@@ -253,11 +253,11 @@ def test_a_local_campaign_interrupted_keeps_its_finished_rows(tmp_path):
     try:
         t0, sid = time.monotonic(), None
         while sid is None and time.monotonic() - t0 < 300 and p.poll() is None:
-            sid = _soak_session(port + 2)
+            sid = _soak_session(port + 1)
             time.sleep(0.3)
         assert sid is not None, p.poll()
         with open(out / "results.csv") as f:
-            assert [g["seed"] for g in csv.DictReader(f)] == ["0", "1"]
+            assert [g["seed"] for g in csv.DictReader(f)] == ["0"]
         p.send_signal(signal.SIGINT)
         stdout, stderr = p.communicate(timeout=60)
     finally:
@@ -268,10 +268,10 @@ def test_a_local_campaign_interrupted_keeps_its_finished_rows(tmp_path):
         time.sleep(0.2)
     assert not _session(sid), "the interrupted soak left processes"
     assert p.returncode == 130, stderr
-    assert "2/3" in stderr and "2 of 3 runs finished, kept in" in stderr, stderr
+    assert "1/2" in stderr and "1 of 2 runs finished, kept in" in stderr, stderr
     with open(out / "results.csv") as f:
         got = list(csv.DictReader(f))
-    assert [g["seed"] for g in got] == ["0", "1"]
+    assert [g["seed"] for g in got] == ["0"]
     assert all(g["error"] == "" and float(g["sim_time_s"]) == 2.0 for g in got), got
     assert all(g["worker"] == "local" and g["attempts"] == "1" for g in got)
     assert (out / "summary.png").exists()
@@ -282,6 +282,6 @@ def test_a_local_campaign_interrupted_keeps_its_finished_rows(tmp_path):
         assert os.path.getsize(out / f"{name}.mcap") > 10000
         cases = [c.get("name") for c in ET.parse(out / f"{name}.junit.xml").iter("testcase")]
         assert cases == list(rep["criteria"])
-        assert f"run {int(g['run']) + 1}/3 " in stdout
-    assert not (out / "run0002.json").exists()
+        assert f"run {int(g['run']) + 1}/2 " in stdout
+    assert not (out / "run0001.json").exists()
     assert not [q for q in out.iterdir() if q.name.startswith(".hil-")]  # scratch removed

@@ -1,10 +1,12 @@
 """`hil campaign --address` / run_cells on a real Dask cluster, as on machines sharing no disk.
 
-`dask scheduler` and `dask worker` run as separate subprocesses on 127.0.0.1. Every worker runs
-in its own mount namespace (`unshare -m`) where a tmpfs hides the folder holding the client's
---out, and where the client's interpreter path (sys.prefix) is hidden too, the environment
-being bind-mounted at another path: the worker has its own working directory, TMPDIR, Dask
-local directory and interpreter path, and cannot read or write the client's files.
+`dask scheduler` and `dask worker` run as separate subprocesses on 127.0.0.1 (the worker as
+`python -m distributed.cli.dask_worker`, the program behind `dask worker`, so that it runs
+under its relocated interpreter path: the `dask` script's shebang names the client's). Every
+worker runs in its own mount namespace (`unshare -m`) where a tmpfs hides the folder holding
+the client's --out, and where the client's interpreter path (sys.prefix) is hidden too, the
+environment being bind-mounted at another path: the worker has its own working directory,
+TMPDIR, Dask local directory and interpreter path, and cannot read or write the client's files.
 """
 
 from __future__ import annotations
@@ -37,9 +39,13 @@ VENV = sys.prefix if sys.prefix != sys.base_prefix else None
 def _unshare_reason() -> str | None:
     if shutil.which("unshare") is None:
         return "unshare (util-linux) is not installed"
-    p = subprocess.run(
-        ["unshare", "-m", "sh", "-c", "mount -t tmpfs tmpfs /mnt"], capture_output=True, text=True
-    )
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        p = subprocess.run(
+            ["unshare", "-m", "sh", "-c", f'mount -t tmpfs tmpfs "{d}"'],
+            capture_output=True, text=True,
+        )  # fmt: skip
     if p.returncode != 0:
         return f"unshare -m with a tmpfs mount is not permitted here ({p.stderr.strip()})"
     return None
@@ -226,15 +232,22 @@ def _intervals_do_not_overlap(rows) -> None:
 # -- tests -------------------------------------------------------------------------------
 
 
-def test_unreachable_address_is_a_one_line_error(tmp_path):
+def test_unreachable_address_is_a_one_line_error(tmp_path, capsys, monkeypatch):
     spec = tmp_path / "c.toml"
     spec.write_text('duration = "2"\nfaults = ["none"]\n')
-    for address in (f"tcp://127.0.0.1:{DASK_PORT + 1}", "nonsense"):
-        p = _run_cli([str(spec), "--address", address, "--connect-timeout", "2"], tmp_path)
-        err = p.stderr.strip().splitlines()
-        assert p.returncode == 2 and len(err) == 1, p.stderr
-        assert "cannot connect" in err[0] and address in err[0], err
-    assert not (tmp_path / "results.csv").exists()
+    address = f"tcp://127.0.0.1:{DASK_PORT + 1}"  # nothing listens there
+    p = _run_cli([str(spec), "--address", address, "--connect-timeout", "1"], tmp_path)
+    err = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(err) == 1, p.stderr
+    assert f"--address {address!r}: cannot connect (Timed out" in err[0], err
+    from hil.cli import main
+
+    monkeypatch.chdir(tmp_path)  # where the default --out would go
+    for bad in ("nonsense", "tcp://127.0.0.1", "http://127.0.0.1:8786", "tcp://h:99999"):
+        assert main(["campaign", str(spec), "--address", bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"--address {bad!r}: cannot connect" in err[0], err
+    assert not [q for q in tmp_path.iterdir() if q.name.startswith("campaign-")]  # no output
 
 
 def test_no_workers_then_workers_of_another_contract_are_refused(tmp_path, tmp_path_factory):
