@@ -318,6 +318,7 @@ def test_no_workers_then_workers_of_another_contract_are_refused(tmp_path, tmp_p
         _stop(sched)
 
 
+@pytest.mark.slow
 def test_a_2x2_campaign_without_shared_disk(cluster, tmp_path):
     """Four runs (2 fault plans x 2 seeds, 2 s each) on the two workers: every report, JUnit
     file and log arrives under the client's --out, which no worker can see; a worker with
@@ -415,6 +416,7 @@ def test_ctrl_c_of_the_client_stops_the_soaks_on_the_workers(cluster):
     assert all(q.poll() is None for q in cluster["procs"].values())  # the workers stay up
 
 
+@pytest.mark.slow
 def test_a_killed_worker_costs_one_rerun_and_leaves_no_soak(cluster, tmp_path_factory):
     """run_cells on Dask with a file:// store both sides see; one worker is SIGKILLed while it
     runs a soak: every cell has its row, the lost cell ran twice (rerun once, on the other
