@@ -318,6 +318,48 @@ def test_no_workers_then_workers_of_another_contract_are_refused(tmp_path, tmp_p
         _stop(sched)
 
 
+def test_a_cluster_left_without_workers_aborts_with_one_line(tmp_path, tmp_path_factory):
+    """The only worker dies mid-soak and none comes back: after --connect-timeout the client
+    stops with a one-line error instead of waiting forever (exit 2)."""
+    port = DASK_PORT + 1
+    logs = tmp_path_factory.mktemp("abort-logs")
+    sched = _scheduler(port, logs)
+    address = f"tcp://127.0.0.1:{port}"
+    spec = tmp_path / "client" / "c.toml"
+    spec.parent.mkdir()
+    soak_port = SOAK_PORT + 17
+    spec.write_text(f'duration = "60"\nfaults = ["none"]\nport_base = {soak_port}\n')
+    w = None
+    try:
+        w = _worker(address, "alone", (DASK_PORT + 6, DASK_PORT + 7), str(tmp_path), logs)[0]
+        _wait_workers(address, 1, [w])
+        p = subprocess.Popen(
+            [sys.executable, "-m", "hil.cli", "campaign", str(spec), "--address", address,
+             "--connect-timeout", "3", "--out", str(tmp_path / "client" / "out")],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+        )  # fmt: skip
+        try:
+            t0, found = time.monotonic(), None
+            while found is None and time.monotonic() - t0 < 120 and p.poll() is None:
+                found = _soak_on(soak_port, {w.pid})
+                time.sleep(0.3)
+            assert found is not None, p.poll()
+            os.kill(w.pid, signal.SIGKILL)
+            t_kill = time.monotonic()
+            _out, err = p.communicate(timeout=60)
+        finally:
+            if p.poll() is None:
+                p.kill()
+        assert time.monotonic() - t_kill < 20
+        lines = [e for e in err.strip().splitlines() if "hil campaign:" in e and "|" not in e]
+        assert p.returncode == 2 and len(lines) == 1, err
+        assert "no worker has offered the soak resource for" in lines[0], lines
+        assert "0 of 1 runs finished (kept)" in lines[0], lines
+    finally:
+        _stop(*([w] if w else []), kill=True)
+        _stop(sched)
+
+
 @pytest.mark.slow
 def test_a_2x2_campaign_without_shared_disk(cluster, tmp_path):
     """Four runs (2 fault plans x 2 seeds, 2 s each) on the two workers: every report, JUnit
