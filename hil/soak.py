@@ -132,13 +132,15 @@ class _RealtimeGates(threading.Thread):
     """Real time: acts on the robot's kill gate within a millisecond (the robot never waits):
     SIGKILL the controller at a kill's start cycle, ``restart()`` at its end cycle (make the
     standby the controller, or start the controller program), then ``prepare()`` the next
-    kill's (None: nothing to prepare)."""
+    kill's (None: nothing to prepare), through ``want_prepare``: the soak's main thread starts
+    node processes, which die with the thread that started them."""
 
     def __init__(self, session: Session, gate, pending: list, kill_log: list, restart, prepare):
         super().__init__(daemon=True, name="soak-gates")
         self.s, self.gate, self.pending, self.kill_log = session, gate, pending, kill_log
         self.restart, self.prepare = restart, prepare
         self.episode = None
+        self.want_prepare = False
         self.dead: list = []
         self.error: str | None = None
         self._done = threading.Event()
@@ -167,7 +169,7 @@ class _RealtimeGates(threading.Thread):
                     self.gate[0] = GATE_OPEN
                     self.episode = None
                     if self.pending and self.prepare is not None:
-                        self.prepare()
+                        self.want_prepare = True  # the main thread starts it (see on_poll)
                 else:
                     time.sleep(0.0005)
         except Exception as exc:  # reported as a hang: the run cannot go on as planned
@@ -212,6 +214,7 @@ def run_soak(
 
     plan = cfg.plan or NONE_PLAN
     rcfg = _validate(cfg)
+    started_unix_s = time.time()
     contract = canlink.load_contract(profile=cfg.profile)
     episodes = realise(plan, cfg.duration_s, cfg.seed)
     spec = {
@@ -329,6 +332,9 @@ def run_soak(
         if gates is not None:
             if gates.error:
                 return gates.error
+            if gates.want_prepare:  # node processes start from this thread: they die with it
+                gates.want_prepare = False
+                gates.prepare()
         # lockstep: the robot pauses at a kill's start and end (simulated time) until we act
         elif gate[0] == GATE_KILL and pending:
             e = state["episode"] = pending.pop(0)
@@ -423,6 +429,7 @@ def run_soak(
         "passed": False,
         "faults": plan.name,
         "mode": "realtime" if cfg.realtime else "lockstep",
+        "started_unix_s": round(started_unix_s, 3),
         "duration_s": cfg.duration_s,
         "sim_time_s": metrics["sim_time_s"],
         "wall_time_s": round(wall, 3),
@@ -485,6 +492,8 @@ def run_soak(
             slope is not None and slope <= c["slope_error_max_deg"],
             f"max {slope} deg (bound {c['slope_error_max_deg']} deg)",
         )
+        if argv is None and metrics["sim_time_s"] > SLOPE_WARMUP_S
+        else (True, f"not judged: the run is not longer than the {SLOPE_WARMUP_S:g} s warm-up")
         if argv is None
         else (True, "not judged: a controller program's slope estimate is not on the bus"),
         "frames_reconciled": (recon["ok"], "; ".join(recon["unexplained"]) or "all explained"),

@@ -156,3 +156,54 @@ def test_realtime_soak_refuses_lockstep_only_options():
         )
         assert proc.returncode == 2, proc.stderr
         assert len(proc.stderr.strip().splitlines()) == 1 and "lockstep only" in proc.stderr
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        out.append(int(d))
+            except (OSError, ValueError, IndexError):
+                pass
+    return out
+
+
+def test_a_killed_soak_leaves_no_node_running():
+    """SIGKILL of `hil soak` (an out-of-memory kill, a CI timeout): its robot and controller
+    processes die with it (they ask the kernel for it: PR_SET_PDEATHSIG), and free their
+    cores."""
+    import signal
+    import time
+
+    p = subprocess.Popen(
+        [sys.executable, "-m", "hil.cli", "soak", "--duration", "60", "--no-log", "--json",
+         "--bus", _bus(4)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        t0 = time.monotonic()
+        while len(_children(p.pid)) < 3 and time.monotonic() - t0 < 120:  # + resource tracker
+            time.sleep(0.5)
+        kids = _children(p.pid)
+        assert len(kids) >= 3, kids
+        time.sleep(2.0)  # the nodes are running
+    finally:
+        p.send_signal(signal.SIGKILL)
+        p.wait(10)
+    t0 = time.monotonic()
+    alive = kids
+    while alive and time.monotonic() - t0 < 10:
+        time.sleep(0.2)
+        alive = [k for k in kids if os.path.exists(f"/proc/{k}") and _state(k) != "Z"]
+    assert not alive, [open(f"/proc/{k}/cmdline").read() for k in alive]
+
+
+def _state(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return "gone"

@@ -19,6 +19,21 @@ TRUTH_FILE = "truth.npy"
 CONTROLLER_FILE = "controller-{n}.npy"
 
 
+def die_with_parent() -> None:
+    """Linux: have the kernel SIGKILL this node process when the session's process (the thread
+    that started it) dies, so that a killed `hil run` or `hil soak` leaves no node running."""
+    import ctypes
+    import signal
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:  # the parent died before we asked
+        os._exit(1)
+
+
 def controller_trace_files(out_dir: str) -> list[str]:
     """The controller trace files of a session's folder, in incarnation order."""
     files = glob.glob(os.path.join(out_dir, CONTROLLER_FILE.format(n="*")))
@@ -30,6 +45,7 @@ def emulator_main(
 ) -> None:
     from robot_emu.node import EmulatorConfig, EmulatorNode
 
+    die_with_parent()
     contract = canlink.load_contract(profile=cfg["profile"])
     tel = bus = None
     # --- faults of a controller program's transmitter (hil soak --controller-cmd): applied
@@ -142,6 +158,7 @@ def controller_main(cfg: dict, out_dir: str, cell, ready, rec=None, inject=None,
     from controller.law import LawConfig
     from controller.node import ControllerConfig, ControllerNode
 
+    die_with_parent()
     law = cfg.pop("law", None)
     if law is not None:
         cfg["law"] = LawConfig(**law)
