@@ -42,7 +42,7 @@ KINDS = (
 )
 """Keys of `FaultyBus.counts`: frames affected per fault kind (babble: frames added)."""
 
-WINDOW_KINDS = ("silence", "babble")
+WINDOW_KINDS = ("silence", "babble", "drop")
 _FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 _REORDER_HOLD_MAX_S = 0.002  # a held frame goes out after this long even if nothing follows
 
@@ -54,12 +54,15 @@ class FaultConfigError(ValueError):
 @dataclass(frozen=True)
 class FaultWindow:
     """A window [start_s, end_s) of clock time. kind 'silence': every frame of the node is
-    dropped (bus-off); 'babble': `rate` random frames are added after each frame sent."""
+    dropped (bus-off); 'babble': `rate` random frames are added after each frame sent; 'drop':
+    the node's frames with an ID in `ids` are lost (a burst of lost commands, say), counted
+    as burst_dropped."""
 
     kind: str
     start_s: float
     end_s: float
     rate: int = 0
+    ids: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if self.kind not in WINDOW_KINDS:
@@ -72,6 +75,8 @@ class FaultWindow:
             raise FaultConfigError(f"window {self.kind}: end_s must be after start_s")
         if self.rate < 0 or (self.kind == "babble" and self.rate < 1):
             raise FaultConfigError(f"window {self.kind}: rate {self.rate} must be >= 1")
+        if self.kind == "drop" and not self.ids:
+            raise FaultConfigError("window drop: ids must name at least one frame ID")
 
 
 @dataclass(frozen=True)
@@ -196,6 +201,7 @@ class FaultyBus(can.BusABC):
         self._seq = 0
         self._windows = sorted(c.windows, key=lambda w: w.start_s)
         self._open: set[int] = set()
+        self._dropping: set[int] = set()
         self.channel_info = f"FaultyBus({getattr(inner, 'channel_info', type(inner).__name__)})"
         super().__init__(channel=getattr(inner, "channel", None))
 
@@ -211,6 +217,8 @@ class FaultyBus(can.BusABC):
         silence, babble = self._active(now_s)
         if silence:
             self._count("silenced", msg)
+        elif self._dropping and msg.arbitration_id in self._dropping:
+            self._count("burst_dropped", msg)
         elif self._burst_left > 0:
             self._burst_left -= 1
             self._count("burst_dropped", msg)
@@ -331,6 +339,7 @@ class FaultyBus(can.BusABC):
 
     def _active(self, t_s: float) -> tuple[bool, int]:
         silence, babble = False, 0
+        self._dropping = set()
         for i, w in enumerate(self._windows):
             inside = w.start_s <= t_s < w.end_s
             if inside != (i in self._open):
@@ -349,6 +358,8 @@ class FaultyBus(can.BusABC):
             if inside:
                 if w.kind == "silence":
                     silence = True
+                elif w.kind == "drop":
+                    self._dropping.update(w.ids)
                 else:
                     babble += w.rate
         return silence, babble

@@ -4,8 +4,9 @@ A plan has `[bus.robot]` / `[bus.controller]` tables (canlink.faults.BusFaultCon
 per-frame faults on the frames that node sends), a `[criteria]` table (soak pass bounds) and
 `[[episode]]` entries, each one of:
 
-- kind = "bus", fault = "silence" | "babble", node = "robot" | "controller" (babble: `rate`
-  random frames per frame sent);
+- kind = "bus", fault = "silence" | "babble" | "drop", node = "robot" | "controller" (babble:
+  `rate` random frames per frame sent; drop: the node's frames of message `frame`, e.g.
+  "JOINT_CMD", are lost: a burst of lost commands);
 - kind = "sensor", sensor = "gyro" | "accel" | "fsr" | "encoders", fault = "spike" | "stuck" |
   "invalid" | "saturation" | "bias" | "dead", `axis`, `value` (counts);
 - kind = "actuator", fault = "stuck" | "weak", `joint` (URDF short name, e.g. "R_KN"), `value`
@@ -39,7 +40,7 @@ from hil.errors import UserError
 NODES = ("robot", "controller")
 SENSORS = ("gyro", "accel", "fsr", "encoders")
 EPISODE_FAULTS = {
-    "bus": ("silence", "babble"),
+    "bus": ("silence", "babble", "drop"),
     "sensor": ("spike", "stuck", "invalid", "saturation", "bias", "dead"),
     "actuator": ("stuck", "weak"),
     "node": ("kill",),
@@ -97,6 +98,7 @@ class Episode:
     value: float = 0.0
     rate: int = 0
     joint: str = ""
+    frame: str = ""
     down_s: float = 0.0
 
     @property
@@ -218,6 +220,7 @@ _EP_KEYS = {
     "value",
     "rate",
     "joint",
+    "frame",
     "down_s",
     "duration_s",
     "at_s",
@@ -251,6 +254,15 @@ def _check_episode(src: str, i: int, ep: dict) -> dict:
         out["node"] = node
     if kind == "bus" and fault == "babble":
         out["rate"] = int(_num(src, where, "rate", ep.get("rate", 1), 1, 100))
+    if kind == "bus" and fault == "drop":
+        if not isinstance(ep.get("frame"), str) or not ep["frame"]:
+            raise FaultPlanError(
+                f"{src}: {where}.frame: accepted a message name of the node, e.g. JOINT_CMD"
+            )
+        try:
+            _frame_ids(ep["frame"], out["node"], None)
+        except FaultPlanError as exc:
+            raise FaultPlanError(f"{src}: {where}.frame: {exc}") from None
     if kind == "sensor":
         if ep.get("sensor") not in SENSORS:
             raise FaultPlanError(
@@ -305,7 +317,7 @@ def realise(plan: FaultPlan, duration_s: float, seed: int) -> list[Episode]:
                 t += float(rng.exponential(every))
         kw = {
             k: spec[k]
-            for k in ("node", "sensor", "axis", "value", "rate", "joint", "down_s")
+            for k in ("node", "sensor", "axis", "value", "rate", "joint", "frame", "down_s")
             if k in spec
         }
         for t in times:
@@ -315,12 +327,16 @@ def realise(plan: FaultPlan, duration_s: float, seed: int) -> list[Episode]:
     return out
 
 
-def bus_config(plan: FaultPlan, node: str, episodes: list[Episode]) -> BusFaultConfig | None:
-    """The node's BusFaultConfig with its silence/babble windows, or None if nothing to do."""
+def bus_config(
+    plan: FaultPlan, node: str, episodes: list[Episode], profile: str | None = None
+) -> BusFaultConfig | None:
+    """The node's BusFaultConfig with its silence/babble/drop windows, or None if nothing to
+    do. A drop episode's ``frame`` is a message name of the node: its IDs (every frame of it;
+    classic: JOINT_CMD is JOINT_CMD_A..C) come from the ``profile``'s contract (None: both)."""
     base = plan.bus.get(node, BusFaultConfig())
     windows = tuple(
         FaultWindow(
-            "silence" if e.fault == "silence" else "babble", e.start_s, e.end_s, rate=e.rate
+            e.fault, e.start_s, e.end_s, rate=e.rate, ids=_frame_ids(e.frame, node, profile)
         )
         for e in episodes
         if e.kind == "bus" and e.node == node
@@ -330,6 +346,25 @@ def bus_config(plan: FaultPlan, node: str, episodes: list[Episode]) -> BusFaultC
         windows=windows,
     )
     return cfg if cfg.enabled else None
+
+
+def _frame_ids(name: str, node: str, profile: str | None) -> tuple[int, ...]:
+    """IDs of the messages called ``name`` (or ``name``_A, _B, ...) sent by ``node``, in the
+    profile's DBC (None: both); () for no name."""
+    if not name:
+        return ()
+    import canlink
+
+    sender = "ROBOT" if node == "robot" else "CONTROLLER"
+    ids = set()
+    for p in (profile,) if profile else canlink.PROFILES:
+        for spec in canlink.load_contract(profile=p).specs.values():
+            base = spec.name.rsplit("_", 1)[0] if spec.name[-2:-1] == "_" else spec.name
+            if spec.sender == sender and name in (spec.name, base):
+                ids.add(spec.frame_id)
+    if not ids:
+        raise FaultPlanError(f"episode frame {name!r}: not a message the {node} sends")
+    return tuple(sorted(ids))
 
 
 # ---- child side ------------------------------------------------------------------------------
@@ -362,6 +397,7 @@ class NodeInjection:
         self.plan = plan_from_dict(spec["plan"])
         self.episodes = [Episode(**e) for e in spec["episodes"]]
         self.seed = int(spec["seed"])
+        self.profile = spec.get("profile")
         self.shared = shared
         self.base = list(base) if base else [0] * len(COUNTERS)
         self.counts = dict.fromkeys(COUNTERS, 0)
@@ -404,7 +440,7 @@ class NodeInjection:
 
         self._clock = clock
         self.raw_bus = bus
-        cfg = bus_config(self.plan, self.node, self.episodes)
+        cfg = bus_config(self.plan, self.node, self.episodes, self.profile)
         if cfg is None:
             return bus
         self.fbus = FaultyBus(bus, cfg, self._rng(1), clock=clock, on_event=self.on_event)
@@ -417,7 +453,7 @@ class NodeInjection:
         from canlink.faults import FaultyBus, ReceiveFaults
 
         self._clock = clock
-        cfg = bus_config(self.plan, self.node, self.episodes)
+        cfg = bus_config(self.plan, self.node, self.episodes, self.profile)
         if cfg is None:
             return bus
 

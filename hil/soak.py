@@ -221,6 +221,7 @@ def run_soak(
         "plan": plan_to_dict(plan),
         "episodes": [asdict(e) for e in episodes],
         "seed": cfg.seed,
+        "profile": cfg.profile,
         "record_targets": cfg.record_targets,
     }
     argv = None

@@ -161,7 +161,7 @@ def evaluate_episode(
         and not float(np.nanmax(com[tail], initial=0.0)) * 1e3 > crit["com_error_max_mm"]
     )
     detected, required = None, False
-    if e.kind in ("node",) or (e.kind == "bus" and e.fault == "silence"):
+    if e.kind in ("node",) or (e.kind == "bus" and e.fault in ("silence", "drop")):
         # the robot must notice (servo hold after its 20 ms timeout), then hold its posture
         near = (t >= e.start_s) & (t < e.end_s + 1.0 if e.kind == "bus" else t < e.start_s + 30.0)
         detected, required = bool(np.any(hold[near])), e.duration_s > 0.02
