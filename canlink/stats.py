@@ -157,6 +157,16 @@ class LogHistogram:
                 return min(max(v, self.min), self.max)
         return self.max
 
+    def count_above(self, x: float) -> int:
+        """How many values exceed ``x`` (to the bins' resolution: values within ``rel`` of x
+        may count either way)."""
+        if not self.count or x >= self.max:
+            return 0
+        if x < self.min:
+            return self.count
+        i = int(math.log(x / self.lo) * self._inv) + 1 if x > self.lo else 0
+        return sum(self._bins[i:])
+
     def merge(self, other: LogHistogram) -> None:
         """Add another histogram of the same bins into this one."""
         if len(other._bins) != len(self._bins) or other.lo != self.lo:

@@ -60,9 +60,12 @@ def summarise(emu: dict, truth: dict, ctrl: dict | None, ctrl_trace: dict | None
         "deadline_misses": emu["deadline_misses"],
         **{
             f"{name}_{q}_us": emu.get(f"{name}_{q}_us")
-            for name in ("emulator_busy", "command_latency")
+            for name in ("emulator_busy", "command_latency", "answer_latency")
             for q in ("p50", "p99", "max")
         },
+        "latency_budget_us": emu.get("latency_budget_us"),
+        "answer_over_budget_pct": emu.get("answer_over_budget_pct"),
+        "warnings": list(emu.get("warnings") or []),
         "commands_late": emu.get("commands_late", 0),
         "commands_timed_out": emu.get("commands_timed_out", 0),
         **timing,

@@ -100,6 +100,9 @@ class SoakConfig:
     #: 1 kHz on the wall clock, the nodes scheduled as in `hil run --realtime`; controller
     #: kills do not pause the robot (a standby controller joins at the planned instant)
     realtime: bool = False
+    #: Lockstep: answers later than this after their SYNC (us) are dropped as late, as in
+    #: real time (RunConfig.deadline_us); None: off
+    deadline_us: float | None = None
     #: A controller program in place of ours (`hil soak --controller-cmd`, placeholders in
     #: hil.session.external.controller_argv); None: ours (``controller``).
     controller_cmd: str | None = None
@@ -121,6 +124,7 @@ class SoakConfig:
             pipeline=self.pipeline,
             secoc_key=self.secoc_key,
             realtime=self.realtime,
+            deadline_us=self.deadline_us,
         )
 
 

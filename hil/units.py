@@ -11,27 +11,36 @@ _DURATION = re.compile(r"^\s*(\d+(?:\.\d*)?|\.\d+)\s*(ms|s|m|min|h)?\s*$")
 _FACTORS = {None: 1.0, "s": 1.0, "ms": 1e-3, "m": 60.0, "min": 60.0, "h": 3600.0}
 
 
-def parse_duration(text: str, what: str = "--duration") -> float:
-    """'90', '90s', '30m', '2h', '250ms' -> seconds (> 0)."""
+def parse_duration(text: str, what: str = "--duration", allow_zero: bool = False) -> float:
+    """'90', '90s', '30m', '2h', '250ms' -> seconds (> 0; >= 0 with ``allow_zero``)."""
     m = _DURATION.match(str(text))
     if not m:
         raise UserError(
             f"{what} {text!r}: accepted are seconds or a number with a unit, e.g. 90, 30m, 2h"
         )
     value = float(m.group(1)) * _FACTORS[m.group(2)]
-    if not math.isfinite(value) or value <= 0:
-        raise UserError(f"{what} {text!r}: must be positive")
+    if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+        raise UserError(f"{what} {text!r}: must be {'>= 0' if allow_zero else 'positive'}")
     return value
 
 
 def duration_arg(text: str) -> float:
-    """argparse ``type=`` wrapper that turns a bad duration into an argparse error."""
+    """argparse ``type=`` for --duration: a bad duration becomes an argparse error."""
+    return duration_type("--duration")(text)
+
+
+def duration_type(flag: str, allow_zero: bool = False):
+    """argparse ``type=`` for a duration flag: its errors name ``flag``."""
     import argparse
 
-    try:
-        return parse_duration(text)
-    except UserError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+    def parse(text: str) -> float:
+        try:
+            return parse_duration(text, flag, allow_zero)
+        except UserError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parse.__name__ = flag  # argparse names the type in its messages
+    return parse
 
 
 def seed_arg(text: str) -> int:

@@ -74,6 +74,10 @@ class EmulatorConfig:
     #: Spool the ground-truth trace to this .npy file as the run goes (memory stays flat over
     #: hours); None: kept in memory (compact blocks; fine for short runs).
     trace_path: str | None = None
+    #: Lockstep: a command that reaches the bus more than this long after its SYNC (wall s,
+    #: by the frame's receive timestamp) is dropped as late and counted as a deadline miss,
+    #: as real time would (`--deadline-us`); None: every command is applied.
+    deadline_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.command_delay_cycles not in (0, 1):
@@ -88,6 +92,13 @@ class EmulatorConfig:
             )
         if not (math.isfinite(self.spin_s) and 0.0 <= self.spin_s <= 0.001):
             raise ValueError(f"spin_s={self.spin_s!r}: accepted 0..0.001 s")
+        if self.deadline_s is not None:
+            if self.mode != "lockstep":
+                raise ValueError(
+                    "deadline_s: lockstep only (in real time the deadline is the next tick)"
+                )
+            if not (math.isfinite(self.deadline_s) and 1e-5 <= self.deadline_s <= 1.0):
+                raise ValueError(f"deadline_s={self.deadline_s!r}: accepted 10 us .. 1 s")
 
 
 @dataclass
@@ -177,6 +188,11 @@ class EmulatorNode:
         self._period_s = LogHistogram()
         #: perf_counter (s) when the last SYNC went out
         self.sync_wall_s = math.nan
+        #: the last two SYNCs' (cycle, epoch s), for the answers' latency (receive timestamps
+        #: are on the epoch clock); their streaming quantiles; a command dropped as late
+        self._sync_epoch_ring: list[tuple[int, float]] = [(-1, math.nan)] * 2
+        self._answer_s = LogHistogram()
+        self._late_drop = False
         # the last two cycles' (cycle, work) and (cycle, latency of the answer to its SYNC),
         # for the recording tap (timing_of)
         self._busy_ring: list[tuple[int, float]] = [(-1, math.nan)] * 2
@@ -226,6 +242,19 @@ class EmulatorNode:
         cmd = self.rx.feed(msg)
         if cmd is None:
             return None
+        if cmd.cycle >= cycle:
+            # the answer's latency from its SYNC by the frame's receive timestamp (the kernel's
+            # where the bus gives one): what real time would judge, however busy the robot was
+            now_e = time.time()
+            ts = msg.timestamp if now_e - 1.0 < msg.timestamp <= now_e + 0.01 else now_e
+            sync = self._sync_epoch_ring[cmd.cycle & 1]
+            answer = ts - sync[1] if sync[0] == cmd.cycle else math.nan
+            self._answer_s.add(answer)
+            if self.cfg.deadline_s is not None and answer > self.cfg.deadline_s:
+                self.stats.commands_late += 1  # dropped, as real time drops it
+                self.stats.deadline_misses += 1
+                self._late_drop = True
+                return None
         if cmd.cycle == cycle:
             self._arrived_s = time.perf_counter()
             return cmd
@@ -262,7 +291,7 @@ class EmulatorNode:
                 cmd = self._handle(msg, cycle)
                 if cmd is not None:
                     return cmd
-                if self._early is not None:  # a later cycle's: this one is lost
+                if self._early is not None or self._late_drop:  # this one is lost
                     return None
             elif remaining <= 0:
                 return None
@@ -312,12 +341,13 @@ class EmulatorNode:
         wait = cfg.lockstep_timeout_s if stats.connected else cfg.connect_timeout_s
         if self._missed_in_row >= cfg.missed_before_fast:
             wait = min(wait, cfg.lost_timeout_s)  # the controller is gone, not slow
+        self._late_drop = False
         if self._rejoin:
             self._rejoin = False
             cmd = self._bus_call(self._await_rejoin, cycle)
         else:
             cmd = self._bus_call(self._wait_command, cycle, wait)
-        if cmd is None:
+        if cmd is None and not self._late_drop:
             stats.commands_timed_out += 1
             self._missed_in_row += 1
         else:
@@ -454,6 +484,7 @@ class EmulatorNode:
         start_frames: list[can.Message] = []
         add_busy, add_period = self._busy_s.add, self._period_s.add
         busy_ring, add_latency = self._busy_ring, self._add_latency
+        sync_epochs = self._sync_epoch_ring
         clock = time.perf_counter
         sync_wall = math.nan
         for k in range(n_cycles):
@@ -474,6 +505,7 @@ class EmulatorNode:
             if k > 0:
                 add_period(now - sync_wall)
             sync_wall = self.sync_wall_s = now
+            sync_epochs[k & 1] = (k, time.time())
             if k % self.cfg.status_every == 0:
                 ready = self._status_ready
                 frames = frames + (ready[1] if ready[0] == k else self._status_frames(k))
@@ -547,6 +579,7 @@ class EmulatorNode:
             ("emulator_busy", self._busy_s),
             ("command_latency", self._latency_s),
             ("sync_period", self._period_s),
+            ("answer_latency", self._answer_s),
         ):
             for q, v in (
                 ("p50", h.quantile(0.5)),
@@ -554,6 +587,33 @@ class EmulatorNode:
                 ("max", h.max if h.count else None),
             ):
                 out[f"{name}_{q}_us"] = None if v is None else round(v * 1e6, 1)
+        return out
+
+    @property
+    def latency_budget_s(self) -> float:
+        """How long after its SYNC an answer may reach the bus: the deadline (lockstep
+        ``deadline_s``), else one cycle period (real time's deadline is the next tick)."""
+        return self.cfg.deadline_s or self.contract.cycle_s
+
+    def budget_report(self) -> dict:
+        """The answers' share over the latency budget, and a one-line warning when in real
+        time that share would be deadline misses above 0.1 % of the cycles."""
+        h, budget = self._answer_s, self.latency_budget_s
+        over = h.count_above(budget)
+        pct = 100.0 * over / h.count if h.count else None
+        out = {
+            "latency_budget_us": round(budget * 1e6, 1),
+            "answer_over_budget_pct": None if pct is None else round(pct, 3),
+            "warnings": [],
+        }
+        if self.cfg.mode == "lockstep" and pct is not None and pct >= 0.1:
+            p99 = h.quantile(0.99)
+            out["warnings"].append(
+                f"{pct:.2g} % of the controller's answers reached the bus more than "
+                f"{budget * 1e6:.0f} us after their SYNC (p99 {p99 * 1e6:.0f} us): in real "
+                "time each is a deadline miss (lockstep --deadline-us drops them as real time "
+                "would; docs/protocol.md, 'Latency budget')"
+            )
         return out
 
     def summary(self) -> dict:
@@ -581,6 +641,7 @@ class EmulatorNode:
             "commands_rejected": self.servos.rejected,
             "deadline_misses": s.deadline_misses,
             **self.timing(),
+            **self.budget_report(),
             "truth_com_check_m": self.world.truth_com_check_m,
             "rt_scheduling": s.rt_scheduling,
             "connected": s.connected,

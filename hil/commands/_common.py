@@ -70,6 +70,19 @@ def add_strict_lockstep_arg(p) -> None:
     )
 
 
+def add_deadline_arg(p) -> None:
+    """--deadline-us (hil run, soak, emulate): lockstep that drops late answers as real time."""
+    p.add_argument(
+        "--deadline-us",
+        type=float,
+        metavar="US",
+        help="lockstep: drop as late (a deadline miss) every command that reaches the bus more "
+        "than US microseconds after its SYNC, as real time would (1000 on fd, 2000 on "
+        "classic: the period); every lockstep summary reports the answers' latency and warns "
+        "when real time would miss",
+    )
+
+
 def add_wire_args(p) -> None:
     """--wire-timing, --wire-data-bitrate, --wire-latency-us (hil run / hil soak)."""
     g = p.add_argument_group(
@@ -84,6 +97,7 @@ def add_wire_args(p) -> None:
         "and counted",
     )
     add_strict_lockstep_arg(g)
+    add_deadline_arg(g)
     g.add_argument(
         "--pipeline",
         action="store_true",

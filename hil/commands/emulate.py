@@ -8,8 +8,9 @@ import os
 import sys
 import tempfile
 
+from hil.commands._common import add_deadline_arg
 from hil.errors import UserError
-from hil.units import duration_arg, seed_arg
+from hil.units import duration_arg, duration_type, seed_arg
 
 EXAMPLES = """examples:
   hil emulate                              # lockstep on the default bus, waits for a controller
@@ -17,6 +18,8 @@ EXAMPLES = """examples:
   hil emulate --bus socketcan:vcan0 --json
   hil emulate --trace truth.npz            # keep the ground truth (never on the robot's bus)
   hil emulate --live 8765                  # serve its channels to Foxglove/Lichtblick live
+  hil emulate --lockstep --deadline-us 1000   # your controller judged as real time would
+  hil emulate --realtime --connect-timeout 0  # start the clock at once (a bus monitor alone)
 
 Start your controller (or `hil control`) on the same bus, best before the robot. The robot
 waits up to --connect-timeout for the first command, the world still (in real time the 1 kHz
@@ -71,11 +74,13 @@ def register(sub) -> None:
     p.add_argument("--gui", action="store_true", help="show the PyBullet GUI")
     p.add_argument(
         "--connect-timeout",
-        type=duration_arg,
+        type=duration_type("--connect-timeout", allow_zero=True),
         default=10.0,
         metavar="S",
-        help="wait this long for the first command, the world still (default 10 s)",
+        help="wait this long for the first command, the world still (default 10 s; 0: start "
+        "the clock at once, e.g. for a bus monitor or logger without a controller)",
     )
+    add_deadline_arg(p)
     p.add_argument("--trace", metavar="FILE", help="write the ground-truth trace (.npz)")
     p.add_argument("--json", action="store_true", help="print a machine-readable summary")
     from hil.commands._common import add_secoc_arg  # SecOC
@@ -98,6 +103,9 @@ def run(args) -> int:
     )
     from robot_emu.node import EmulatorConfig, EmulatorNode
 
+    from hil.session.config import check_deadline
+
+    check_deadline(args.deadline_us, args.realtime)
     log = log_path_from_args(args, "emulate")
     live = live_from_args(args)
     recorder = tel = bus = None
@@ -142,6 +150,7 @@ def run(args) -> int:
             seed=args.seed,
             gui=args.gui,
             connect_timeout_s=args.connect_timeout,
+            deadline_s=None if args.deadline_us is None else args.deadline_us * 1e-6,
             secoc_key=secoc_key_from_args(args),  # SecOC
             trace_path=spool,  # the truth on disk as it goes: flat memory over hours
         ),
@@ -183,6 +192,8 @@ def run(args) -> int:
         summary["log"] = res["paths"][0] if res["paths"] else None
         if "live" in res:
             summary["live"] = res["live"]
+    for w in summary.get("warnings") or []:
+        print(f"hil emulate: warning: {w}", file=sys.stderr)
     if args.json:
         print(json.dumps(summary))
     else:

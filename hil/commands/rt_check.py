@@ -7,7 +7,7 @@ import json
 import sys
 
 from hil.errors import UserError
-from hil.units import duration_arg
+from hil.units import duration_type
 
 EXAMPLES = """examples:
   hil rt-check                       # timer wake-up probe + a 3 s real-time run, plain verdict
@@ -32,7 +32,7 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--seconds",
-        type=duration_arg,
+        type=duration_type("--seconds"),
         default=3.0,
         metavar="S",
         help="length of the real-time run (default 3)",

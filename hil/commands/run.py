@@ -142,6 +142,8 @@ def config_from_args(args) -> object:
     if wire is not None:
         base["wire_timing"] = wire
     base["pipeline"] = bool(getattr(args, "pipeline", False) or base.get("pipeline", False))
+    if getattr(args, "deadline_us", None) is not None:
+        base["deadline_us"] = args.deadline_us
     base["strict_lockstep"] = bool(
         getattr(args, "strict_lockstep", False) or base.get("strict_lockstep", False)
     )
@@ -220,6 +222,8 @@ def run(args) -> int:
         live=live_from_args(args),
         notify=notify,
     )
+    for w in out.get("warnings") or []:
+        print(f"hil run: warning: {w}", file=sys.stderr)
     if args.json:
         out = {k: v for k, v in out.items() if k != "config"}
         print(json.dumps(out))

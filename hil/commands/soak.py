@@ -171,6 +171,7 @@ def run(args) -> int:
         wire_timing=wire_from_args(args),
         strict_lockstep=args.strict_lockstep,
         pipeline=args.pipeline,
+        deadline_us=args.deadline_us,
         profile=args.profile,
         realtime=args.realtime,
         controller_cmd=args.controller_cmd,
@@ -190,6 +191,8 @@ def run(args) -> int:
     if args.report:
         with open(args.report, "w") as f:
             json.dump(rep, f, indent=1)
+    for w in rep["metrics"].get("warnings") or []:
+        print(f"hil soak: warning: {w}", file=sys.stderr)
     if args.json:
         print(json.dumps({k: v for k, v in rep.items() if k != "events"}))
     else:

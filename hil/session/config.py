@@ -40,6 +40,9 @@ class RunConfig:
     pipeline: bool = False
     #: An identified SESC file (`hil identify`) for the controller in place of the URDF's.
     sesc: str | None = None
+    #: Lockstep: drop as late, and count as a deadline miss, a command that reaches the bus
+    #: more than this long after its SYNC (us), as real time would; None: off.
+    deadline_us: float | None = None
 
 
 def pitch_warning(ramp: str, profile: str, duration_s: float, seed: int = 0) -> str | None:
@@ -79,6 +82,8 @@ def node_configs(cfg, *, realtime: bool = False, gui: bool = False) -> tuple[dic
         "world_overrides": world_overrides(cfg.world),
         "command_delay_cycles": 0 if getattr(cfg, "strict_lockstep", False) else 1,
     }
+    if getattr(cfg, "deadline_us", None) is not None:
+        emu_cfg["deadline_s"] = cfg.deadline_us * 1e-6
     ctrl_cfg = {
         "urdf_path": HOAP3_URDF,
         "bus": cfg.bus,
@@ -129,6 +134,16 @@ def check_wire_timing(wire: dict, realtime: bool = False) -> None:
         v = wire.get(key)
         if v is not None and not (isinstance(v, int | float) and lo <= v <= hi):
             raise UserError(f"wire timing {key} {v!r}: accepted {lo:g}..{hi:g}")
+
+
+def check_deadline(deadline_us: float | None, realtime: bool) -> None:
+    """One-line UserError for a --deadline-us the robot would refuse."""
+    if deadline_us is None:
+        return
+    if realtime:
+        raise UserError("--deadline-us: lockstep only (in real time the deadline is the tick)")
+    if not (isinstance(deadline_us, int | float) and 10 <= deadline_us <= 1e6):
+        raise UserError(f"--deadline-us {deadline_us!r}: accepted 10..1e6 us")
 
 
 def check_sesc_file(path: str) -> None:
@@ -182,6 +197,7 @@ def validate(cfg: RunConfig) -> None:
         raise UserError("--strict-lockstep and --pipeline: give one of them")
     if cfg.sesc is not None:
         check_sesc_file(cfg.sesc)
+    check_deadline(getattr(cfg, "deadline_us", None), bool(getattr(cfg, "realtime", False)))
     if cfg.secoc_key is not None:  # SecOC
         from canlink.secoc import SecOCError, parse_key
 
