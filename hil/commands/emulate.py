@@ -101,9 +101,8 @@ def run(args) -> int:
         print_live,
         secoc_key_from_args,
     )
-    from robot_emu.node import EmulatorConfig, EmulatorNode
-
     from hil.session.config import check_deadline
+    from robot_emu.node import EmulatorConfig, EmulatorNode
 
     check_deadline(args.deadline_us, args.realtime)
     log = log_path_from_args(args, "emulate")
