@@ -12,7 +12,8 @@ per node, 1 ns timer slack, locked memory; whatever of it the machine grants):
 
 Margins are what is left of the cycle period: robot = period - (work p99 + wake-up p99),
 controller = period - latency p99. Real time holds when both are positive and misses stay
-under 0.1 %; it is "thin" when either margin is under THIN_MARGIN of the period.
+under 0.1 %. Each part (robot work, controller latency, timer wake-up, SYNC jitter) is judged
+against its target in hil.session.TARGETS, and the answer names the one lacking headroom.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import time
 
 import numpy as np
 
-from hil.session import MISS_LIMIT, THIN_MARGIN
+from hil.session import MISS_LIMIT, MISS_TARGET, TARGETS
 
 
 def _timer_probe(seconds: float, period_s: float, cpu, out) -> None:
@@ -69,24 +70,71 @@ def timer_jitter(seconds: float = 1.0, period_s: float = 0.001) -> dict:
 
 
 def verdict(period_us: float, timer: dict, run: dict) -> dict:
-    """Margins and the plain answer from a timer probe and a real-time run summary."""
+    """Each part against its target (hil.session.TARGETS), the margins and the plain answer.
+
+    A part is "ok" under its target, "thin" between its target and its limit, "lacks" past
+    its limit; the robot's limit counts its work and the timer's wake-up together (both must
+    fit in the period). Real time "does not hold" if the robot fell, a part lacks headroom or
+    misses reach MISS_LIMIT; it "holds, margin thin" if a part is thin or misses pass
+    MISS_TARGET; else it "holds". ``answer_latency_p99_us`` falls back to the command
+    latency the robot saw when the run has no answer timestamps."""
     n = max(1, round(run["sim_time_s"] * 1e6 / period_us))
-    work = run.get("emulator_busy_p99_us")
-    latency = run.get("command_latency_p99_us")
+    figures = {**run, "wakeup_p99_us": timer.get("wakeup_p99_us")}
+    if figures.get("answer_latency_p99_us") is None:
+        figures["answer_latency_p99_us"] = run.get("command_latency_p99_us")
+    wake = timer.get("wakeup_p99_us") or 0.0
+    parts = []
+    for t in TARGETS:
+        v = figures.get(t.figure)
+        if v is None:
+            parts.append({"part": t.part, "figure": t.figure, "measured_us": None,
+                          "status": "unknown", "what": t.what})  # fmt: skip
+            continue
+        used = v + wake if t.part == "robot work" else v
+        status = "ok" if used <= t.target * period_us else "thin"
+        if used > t.limit * period_us:
+            status = "lacks"
+        parts.append(
+            {
+                "part": t.part,
+                "figure": t.figure,
+                "measured_us": round(float(v), 1),
+                "target_us": round(t.target * period_us, 1),
+                "limit_us": round(t.limit * period_us, 1),
+                "headroom_us": round(t.target * period_us - used, 1),
+                "status": status,
+                "what": t.what,
+            }
+        )
     misses = run.get("deadline_misses", 0)
-    robot = None if work is None else period_us - (work + timer["wakeup_p99_us"])
-    ctrl = None if latency is None else period_us - latency
     miss_frac = misses / n
+    work = run.get("emulator_busy_p99_us")
+    latency = figures.get("answer_latency_p99_us")
+    robot = None if work is None else period_us - (work + wake)
+    ctrl = None if latency is None else period_us - latency
     margins = [m for m in (robot, ctrl) if m is not None]
     worst = min(margins) if margins else None
-    if run.get("fell") or worst is None or worst <= 0 or miss_frac >= MISS_LIMIT:
+    lacking = [p for p in parts if p["status"] == "lacks"]
+    thin = [p for p in parts if p["status"] == "thin"]
+    if run.get("fell") or worst is None or lacking or miss_frac >= MISS_LIMIT:
         answer = "does not hold"
-    elif worst < THIN_MARGIN * period_us:
+    elif thin or miss_frac >= MISS_TARGET:
         answer = "holds, margin thin"
     else:
         answer = "holds"
+    why = [
+        f"{p['part']} {p['measured_us']:.0f} us > {'limit' if p in lacking else 'target'} "
+        f"{p['limit_us' if p in lacking else 'target_us']:.0f} us"
+        for p in lacking + thin
+    ]
+    if miss_frac >= MISS_TARGET:
+        why.append(f"deadline misses {100 * miss_frac:.3f} % (target < {100 * MISS_TARGET:g} %)")
+    if run.get("fell"):
+        why.insert(0, "the robot fell")
     return {
         "answer": answer,
+        "why": why,
+        "parts": parts,
         "period_us": period_us,
         "robot_margin_us": None if robot is None else round(robot, 1),
         "controller_margin_us": None if ctrl is None else round(ctrl, 1),
@@ -121,6 +169,8 @@ def rt_check(seconds: float = 3.0, profile: str = "fd", bus: str | None = None) 
         "emulator_busy_p99_us",
         "command_latency_p50_us",
         "command_latency_p99_us",
+        "answer_latency_p50_us",
+        "answer_latency_p99_us",
         "cycle_time_p99_us",
         "sync_period_p50_us",
         "sync_period_p99_us",

@@ -24,7 +24,8 @@ from canlink.rt import (
     request_background,
     request_realtime,
 )
-from hil.rtcheck import THIN_MARGIN, verdict
+from hil.rtcheck import verdict
+from hil.session import THIN_MARGIN
 
 GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
 
@@ -150,22 +151,28 @@ def test_frozen_gc_freezes_and_restores():
 
 
 @pytest.mark.parametrize(
-    "work, latency, wake, misses, fell, answer",
+    "work, latency, wake, period, misses, fell, answer, lacking",
     [
-        (400.0, 500.0, 20.0, 0, False, "holds"),
-        (700.0, 500.0, 150.0, 0, False, "holds, margin thin"),
-        (400.0, 900.0, 20.0, 0, False, "holds, margin thin"),
-        (400.0, 500.0, 20.0, 5, False, "does not hold"),  # 5 of 3000 = 0.17 % misses
-        (980.0, 500.0, 40.0, 0, False, "does not hold"),
-        (400.0, 500.0, 20.0, 0, True, "does not hold"),
+        (400.0, 500.0, 20.0, 1000.0, 0, False, "holds", None),
+        (700.0, 500.0, 50.0, 1000.0, 0, False, "holds, margin thin", "robot work"),
+        (400.0, 900.0, 20.0, 1000.0, 0, False, "holds, margin thin", "controller latency"),
+        (400.0, 500.0, 20.0, 1000.0, 5, False, "does not hold", None),  # 0.17 % misses
+        (400.0, 500.0, 20.0, 1000.0, 2, False, "holds, margin thin", None),  # 0.067 %
+        (980.0, 500.0, 40.0, 1000.0, 0, False, "does not hold", "robot work"),
+        (200.0, 500.0, 350.0, 1000.0, 0, False, "does not hold", "timer wake-up"),
+        (400.0, 500.0, 20.0, 1400.0, 0, False, "holds, margin thin", "SYNC jitter"),
+        (400.0, 500.0, 20.0, 1000.0, 0, True, "does not hold", None),
     ],
 )
-def test_rt_check_verdict(work, latency, wake, misses, fell, answer):
+def test_rt_check_verdict(work, latency, wake, period, misses, fell, answer, lacking):
+    """Each part against its target (hil.session.TARGETS): the answer names the part that
+    lacks headroom, with its figure."""
     timer = {"wakeup_p99_us": wake}
     run = {
         "sim_time_s": 3.0,
         "emulator_busy_p99_us": work,
-        "command_latency_p99_us": latency,
+        "answer_latency_p99_us": latency,
+        "sync_period_p99_us": period,
         "deadline_misses": misses,
         "fell": fell,
     }
@@ -173,8 +180,12 @@ def test_rt_check_verdict(work, latency, wake, misses, fell, answer):
     assert v["answer"] == answer
     assert v["robot_margin_us"] == pytest.approx(1000.0 - work - wake)
     assert v["controller_margin_us"] == pytest.approx(1000.0 - latency)
+    bad = [p["part"] for p in v["parts"] if p["status"] != "ok"]
+    assert bad == ([lacking] if lacking else [])
+    if lacking:
+        assert any(w.startswith(lacking) for w in v["why"]), v["why"]
     if answer == "holds":
-        assert v["margin_pct"] >= 100 * THIN_MARGIN
+        assert v["margin_pct"] >= 100 * THIN_MARGIN and not v["why"]
 
 
 def test_tight_timing_warning():

@@ -20,6 +20,12 @@ from hil.analysis.reader import Block, LogReader
 from hil.analysis.scan import FieldSpec, dlc_busy, first_number, publish_times
 from hil.metrics import SLOPE_WARMUP_S
 
+
+def _r1(v: float | None) -> float | None:
+    """A figure in us, printed rounded to 0.1 us (None stays None)."""
+    return None if v is None else round(float(v), 1)
+
+
 TOPICS = ("/truth", "/controller", "/emulator", "/can/frames", "/can/signals", "/events")
 #: Decode one /can/signals message in this many for the joint plots (the rest are skipped;
 #: 5 Hz at the recorder's 50 Hz).
@@ -675,8 +681,8 @@ def _finish(an: Analysis, st: _Pass, reader: LogReader) -> Analysis:
         "stability_margin_min_mm": None,
         "slope_error_rms_deg": None,
         "slope_error_max_deg": None,
-        "cycle_time_p50_us": an.compute.percentile(50),
-        "cycle_time_p99_us": an.compute.percentile(99),
+        "cycle_time_p50_us": _r1(an.compute.percentile(50)),
+        "cycle_time_p99_us": _r1(an.compute.percentile(99)),
         "deadline_misses": el.get("deadline_misses", 0),
         **_timing(an),
         "commands_late": el.get("commands_late", 0),

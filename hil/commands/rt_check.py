@@ -43,33 +43,48 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _us(v) -> str:
+    return "-" if v is None else f"{v:.0f} us"
+
+
 def print_report(rep: dict, file=sys.stdout) -> None:
     t, lp = rep["timer"], rep["loop"]
-    print(f"1 kHz real time on this machine: {rep['answer'].upper()}", file=file)
+    head = f"1 kHz real time on this machine: {rep['answer'].upper()}"
+    if rep.get("why"):
+        head += ": " + "; ".join(rep["why"])
+    print(head, file=file)
     print(f"  machine     : {rep['machine']}, load {rep['load_avg_1min']}", file=file)
     print(f"  scheduling  : {t['scheduling']}", file=file)
+    print(f"  {'part':<20} {'measured':>10} {'target':>10} {'limit':>10} {'headroom':>10}  status",
+          file=file)  # fmt: skip
+    for p in rep["parts"]:
+        print(
+            f"  {p['part']:<20} {_us(p['measured_us']):>10} {_us(p.get('target_us')):>10} "
+            f"{_us(p.get('limit_us')):>10} {_us(p.get('headroom_us')):>10}  {p['status']}",
+            file=file,
+        )
     print(
-        f"  timer       : wake-up late by p50 {t['wakeup_p50_us']} us, p99 {t['wakeup_p99_us']}"
-        f" us, max {t['wakeup_max_us']} us",
+        f"  timer       : wake-up late by p50 {_us(t['wakeup_p50_us'])}, p99 "
+        f"{_us(t['wakeup_p99_us'])}, max {_us(t['wakeup_max_us'])}",
         file=file,
     )
     print(
-        f"  robot       : work per cycle p50 {lp['emulator_busy_p50_us']} us, p99 "
-        f"{lp['emulator_busy_p99_us']} us; margin {rep['robot_margin_us']} us of "
-        f"{rep['period_us']:g}",
+        f"  robot       : work per cycle p50 {_us(lp['emulator_busy_p50_us'])}, p99 "
+        f"{_us(lp['emulator_busy_p99_us'])}; margin {_us(rep['robot_margin_us'])} of "
+        f"{rep['period_us']:.0f} us",
         file=file,
     )
     print(
-        f"  controller  : command latency p50 {lp['command_latency_p50_us']} us, p99 "
-        f"{lp['command_latency_p99_us']} us (compute p99 {lp['cycle_time_p99_us']} us); "
-        f"margin {rep['controller_margin_us']} us",
+        f"  controller  : answer latency p50 {_us(lp.get('answer_latency_p50_us'))}, p99 "
+        f"{_us(lp.get('answer_latency_p99_us'))} (compute p99 {_us(lp['cycle_time_p99_us'])}); "
+        f"margin {_us(rep['controller_margin_us'])}",
         file=file,
     )
     print(
-        f"  run         : {lp['sim_time_s']} s, realtime_factor {lp['realtime_factor']}, "
-        f"deadline misses {rep['deadline_misses']} ({rep['deadline_miss_pct']} %), fell "
-        f"{lp['fell']}; SYNC period p99 {lp['sync_period_p99_us']} us, max "
-        f"{lp['sync_period_max_us']} us",
+        f"  run         : {lp['sim_time_s']:g} s, realtime_factor {lp['realtime_factor']}, "
+        f"deadline misses {rep['deadline_misses']} ({rep['deadline_miss_pct']:.3f} %), fell "
+        f"{lp['fell']}; SYNC period p99 {_us(lp['sync_period_p99_us'])}, max "
+        f"{_us(lp['sync_period_max_us'])}",
         file=file,
     )
 

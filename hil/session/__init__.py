@@ -14,10 +14,20 @@ from hil.session.config import (
 )
 from hil.session.nodes import controller_main, emulator_main
 from hil.session.session import NodeResults, Session
-from hil.session.timing import MISS_LIMIT, THIN_MARGIN, tight_timing_warning
+from hil.session.timing import (
+    MISS_LIMIT,
+    MISS_TARGET,
+    TARGETS,
+    THIN_MARGIN,
+    Target,
+    tight_timing_warning,
+)
 
 __all__ = [
     "MISS_LIMIT",
+    "MISS_TARGET",
+    "TARGETS",
+    "Target",
     "MODEL_ERROR_KEYS",
     "THIN_MARGIN",
     "NodeResults",
