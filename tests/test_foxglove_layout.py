@@ -4,7 +4,11 @@ The checks follow Lichtblick's code: `validateLayoutData` (packages/suite-base/s
 layout.ts: configById and globalVariables objects, playbackConfig.speed a number, layout a
 mosaic), panel ids `<type>!<id>` with the types of packages/suite-base/src/panels/index.ts, the
 3D panel's RendererConfig (followTf, topics), PlotConfig paths, the Log panel's topicToRender.
-Every plotted message path must name a numeric field of that topic's schema.
+Every plotted message path must name a numeric field of that topic's schema. A plot's y bounds
+(`minYValue`, `maxYValue`), when given, must be numbers with min < max: the app converts them
+with `+value` (packages/suite-base/src/panels/Plot), so `""` becomes 0 and a `""`/`""` pair is
+the y range 0..0 on which no data shows (issue #23). tests/test_lichtblick_browser.py checks the
+rendered plots in the real app.
 """
 
 from __future__ import annotations
@@ -78,3 +82,37 @@ def test_layout_panels_show_the_logged_channels(layout):
     for v in panels.values():
         for p in v.get("paths", []):
             assert p["timestampMethod"] == "receiveTime" and p["enabled"] is True
+
+
+def y_range_problems(plot: dict) -> list[str]:
+    """What is wrong with a plot config's y bounds as the app reads them (`+value`)."""
+    out = []
+    bounds = {}
+    for key in ("minYValue", "maxYValue"):
+        if key not in plot or plot[key] is None:
+            continue  # absent: the app fits the range to the data
+        v = plot[key]
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            out.append(f"{key} is {v!r}: the app reads it as {key} = +{v!r}, give a number or "
+                       "leave it out")  # fmt: skip
+        else:
+            bounds[key] = v
+    if len(bounds) == 2 and not bounds["minYValue"] < bounds["maxYValue"]:
+        out.append(f"minYValue {bounds['minYValue']} is not below maxYValue {bounds['maxYValue']}")
+    return out
+
+
+def test_plots_y_range_is_fitted_to_the_data_or_valid(layout):
+    plots = {k: v for k, v in layout["configById"].items() if k.startswith("Plot!")}
+    assert len(plots) == 3
+    for key, plot in plots.items():
+        assert y_range_problems(plot) == [], key
+
+
+def test_the_y_range_check_finds_the_empty_plots_of_issue_23():
+    """The layout as shipped before: "" bounds, the y range 0..0 in the app."""
+    assert len(y_range_problems({"minYValue": "", "maxYValue": ""})) == 2
+    assert y_range_problems({"minYValue": "-1"}) != []  # a string, even of a number
+    assert y_range_problems({"minYValue": 1, "maxYValue": 1}) != []
+    assert y_range_problems({"minYValue": -0.3, "maxYValue": 0.3}) == []
+    assert y_range_problems({}) == [] and y_range_problems({"maxYValue": 2.5}) == []
