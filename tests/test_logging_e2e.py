@@ -76,6 +76,14 @@ def test_log_has_every_channel_and_the_run_config(run_log):
     assert r.metadata["build"]["git_revision"]
     dirs = {f["dir"] for _, _, m in r.decoded(["/can/frames"]) for f in m["frames"]}
     assert dirs == {"tx", "rx"}  # both directions, seen from the robot
+    # /events in every log: its first message says what ran, at cycle 0's time
+    t0 = min(t for _, t, _ in r.decoded(["/truth"]))
+    first = next(iter(r.decoded(["/events"])))
+    assert first[1] == t0 and first[2]["level"] == 2 and first[2]["name"] == "recorder"
+    ctrl = summary["controller"]
+    assert first[2]["message"] == (
+        f"hil run started: profile fd, controller {ctrl}, ramp default, seed 0, lockstep"
+    )
 
 
 def test_controller_replays_bit_for_bit_and_deterministically(run_log):

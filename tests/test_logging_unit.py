@@ -12,6 +12,7 @@ import sys
 import cantools
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from test_logging_util import BASE_NS, check, write_synthetic
 
@@ -165,7 +166,27 @@ def test_rollover_files_are_each_complete(tmp_path):
     assert all(rec.complete for rec in r.recovery)
     for p in parts:  # each file stands alone: its own DBC attachment
         assert "contract.dbc" in open_log(p).preload().attachments
+        assert "/events" in _channels(p)  # and its /events channel (issue #23)
     assert analyse(r).summary["sim_time_s"] == pytest.approx(0.25)
+
+
+def _channels(path) -> dict[str, tuple[str, int]]:
+    """topic -> (schema name, message count), from the file's summary (the mcap library)."""
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    counts = summary.statistics.channel_message_counts
+    return {c.topic: (summary.schemas[c.schema_id].name, counts.get(c.id, 0))
+            for c in summary.channels.values()}  # fmt: skip
+
+
+def test_events_channel_is_in_a_log_where_nothing_happened(tmp_path):
+    """The apps list a topic only from its channel: without one, the layout's Log panel on
+    /events waits forever and a Raw Messages panel shows the topic in red (issue #23)."""
+    w = LogWriter(tmp_path / "quiet.mcap", rollover_s=None)
+    w.write("/truth", BASE_NS, {"cycle": 0, "t_s": 0.0})
+    w.close()
+    assert _channels(tmp_path / "quiet.mcap") == {"/events": ("foxglove.Log", 0),
+                                                  "/truth": ("hil.GroundTruth", 1)}  # fmt: skip
 
 
 def _truncate_copy(src, dst, keep: int):

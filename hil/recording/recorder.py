@@ -79,6 +79,16 @@ def run_metadata(kind: str, config: dict, seed=None) -> dict[str, dict[str, str]
     }
 
 
+def start_message(metadata: dict) -> str:
+    """The first /events message of a log: 'hil run started: profile fd, controller sesc-kf,
+    ramp default, seed 0, lockstep' (the scenario's keys that are there)."""
+    scen = metadata.get("scenario", {})
+    parts = [f"{k} {scen[k]}" for k in ("profile", "controller", "ramp", "seed") if k in scen]
+    if "realtime" in scen:
+        parts.append("real time" if scen["realtime"] == "true" else "lockstep")
+    return f"hil {scen.get('kind', 'run')} started" + (": " + ", ".join(parts) if parts else "")
+
+
 def attachments(profile: str, urdf_path: str | None, config: dict) -> list:
     import canlink
 
@@ -121,7 +131,7 @@ def _main(q, failed, status, path: str | None, opts: dict, extra: tuple = ()) ->
     # so, docs/benchmarks.md)
     request_background(cpu=node_cpu("controller"))
     from hil.errors import UserError
-    from hil.recording.encode import LOG_ERROR, LOG_WARNING, Encoder
+    from hil.recording.encode import LOG_ERROR, LOG_INFO, LOG_WARNING, Encoder
     from hil.recording.scene import SceneBuilder
 
     contract = canlink.load_contract(profile=opts["profile"])
@@ -133,7 +143,9 @@ def _main(q, failed, status, path: str | None, opts: dict, extra: tuple = ()) ->
 
             try:
                 live = LiveServer(
-                    *opts["live"], {t: (n, S.SCHEMAS[n]) for t, n in S.TOPICS.items()}
+                    *opts["live"],
+                    {t: (n, S.SCHEMAS[n]) for t, n in S.TOPICS.items()},
+                    start_ns=opts["base_ns"],
                 )
             except UserError as exc:
                 status.put(("error", str(exc)))
@@ -163,6 +175,9 @@ def _main(q, failed, status, path: str | None, opts: dict, extra: tuple = ()) ->
             scene=scene,
             scene_every=opts.get("scene_every") or 20,
         )
+        # the first event: what runs (so /events has a message in every log, and the Log
+        # panel shows the run it belongs to)
+        enc.event(enc.t(0), LOG_INFO, "recorder", start_message(opts["metadata"]))
         dropped = {}
         if extra:
             q = _merged(q, extra, QUEUE_BATCHES)

@@ -33,6 +33,9 @@ from hil.recording import schemas as S
 PROFILE = "hoap3-hil"
 #: Free space required before a run starts, beyond the estimated log size (bytes).
 MIN_FREE_BYTES = 64 * 1024 * 1024
+#: Channels every file has from its start, even with no message: the apps list a topic only
+#: from its channel, and a layout's panel on a missing topic waits forever (issue #23).
+ALWAYS = ("/events",)
 
 
 #: zstd parameters of the chunks. mcap's Writer calls zstandard.compress() at the default level
@@ -186,12 +189,14 @@ class LogWriter:
             for name, data in self.metadata.items():
                 self._w.add_metadata(name, data)
             self._w.add_metadata("format", dict(S.FORMAT_METADATA))
+            self._schema_ids: dict[str, int] = {}
+            self._channels: dict[str, int] = {}
+            for topic in ALWAYS:  # a channel of its own in every file, messages or not
+                self._channel(topic)
             self._f.flush()
         except OSError as exc:
             raise _fail(path, exc) from None
         self.paths.append(path)
-        self._schema_ids: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
         self._file_t0 = None
         self._last_flush = time.monotonic()
 
