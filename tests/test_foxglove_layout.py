@@ -67,7 +67,9 @@ def test_layout_panels_show_the_logged_channels(layout):
     panels = layout["configById"]
     three_d = next(v for k, v in panels.items() if k.startswith("3D!"))
     assert three_d["followTf"] == "world"
-    assert {t for t, s in three_d["topics"].items() if s.get("visible")} == {"/scene", "/tf"}
+    visible = {t for t, s in three_d["topics"].items() if s.get("visible")}
+    assert visible == {"/robot", "/scene", "/tf"}  # the robot's shape, the scene, the frames
+    assert {TOPICS[t] for t in visible} == {"foxglove.SceneUpdate", "foxglove.FrameTransforms"}
     plotted = [p["value"] for k, v in panels.items() if k.startswith("Plot!") for p in v["paths"]]
     for value in plotted:
         topic, _, path = value[1:].partition(".")

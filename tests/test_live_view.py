@@ -1,11 +1,15 @@
 """`hil run --live`: the recorder serves the log's channels over the Foxglove WebSocket protocol.
 
-A client speaking that protocol (the `websockets` package; it offers the subprotocols that
-Lichtblick offers, "foxglove.websocket.v1" and "foxglove.sdk.v1", and the official SDK's server
-answers "foxglove.sdk.v1", the same protocol v1) subscribes to /scene and /truth during a
-lockstep run and must receive them at their logged rates (every 1 ms and every 100 ms of
-simulated time, none missing), with the log's schemas and the log's bytes. A second viewer that
-never reads costs the run nothing and what the SDK drops for it is counted.
+Clients speaking that protocol (the `websockets` package) connect during a lockstep run: one
+offering only `foxglove.websocket.v1` (what Lichtblick 1.10.8 offers) and one offering only
+`foxglove.sdk.v1` (the official SDK's name of the same protocol v1) must both be answered with
+the name they offered (hil/recording/bridge.py), get a Time message with the run's clock right
+after the Server Info (before any subscription), and receive /scene and /truth at their logged
+rates (every 1 ms and every 100 ms of simulated time, none missing), with the log's schemas and
+the log's bytes; /robot (the robot's shape, written once) comes to each viewer that subscribes.
+A client offering neither name gets the SDK's 400. A viewer that never reads costs the run
+nothing and what the SDK drops for it is counted. tests/test_lichtblick_browser.py connects the
+real Lichtblick app.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ websockets = pytest.importorskip("websockets")
 GROUP = "udp_multicast:ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
 PORT = 20000 + (os.getpid() * 19 + 7000) % 20000
 SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
+N_CHANNELS = 10  # TOPICS and /can/signals
 
 
 def test_live_spec_is_checked(capsys):
@@ -48,23 +53,34 @@ def test_live_spec_is_checked(capsys):
     assert len(err) == 1 and "--live 'nope'" in err[0]
 
 
-async def _advertised(ws, want: int) -> dict:
+async def _advertised(ws, want: int, first: list | None = None) -> dict:
+    """The advertised channels; `first` gets the ops of the messages before them in order
+    (text: its op, binary: ("time", t_ns) for a Time message)."""
     chans: dict = {}
     t0 = time.monotonic()
     while len(chans) < want and time.monotonic() - t0 < 30:
-        m = json.loads(await asyncio.wait_for(ws.recv(), 30))
+        raw = await asyncio.wait_for(ws.recv(), 30)
+        if isinstance(raw, bytes):
+            if first is not None and raw[0] == 2:
+                first.append(("time", struct.unpack_from("<Q", raw, 1)[0]))
+            continue
+        m = json.loads(raw)
+        if first is not None and not chans:
+            first.append(m["op"])
         if m["op"] == "advertise":
             chans.update({c["topic"]: c for c in m["channels"]})
     return chans
 
 
-async def _viewer(url: str, topics: list[str]) -> tuple[str, dict, dict]:
-    """Subscribe to `topics`; return (subprotocol, advertised channels, topic -> [(t, data)])."""
+async def _viewer(url: str, topics: list[str], offer: list[str]) -> dict:
+    """Subscribe to `topics`: subprotocol, first messages, channels, topic -> [(t, data)]."""
     got: dict = {t: [] for t in topics}
-    async with websockets.connect(url, subprotocols=SUBPROTOCOLS, max_size=None) as ws:
-        chans = await _advertised(ws, 9)
+    first: list = []
+    async with websockets.connect(url, subprotocols=offer, max_size=None) as ws:
+        chans = await _advertised(ws, N_CHANNELS, first)
         subs = [{"id": i, "channelId": chans[t]["id"]} for i, t in enumerate(topics)]
         await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+        clock = []
         while True:
             try:
                 m = await asyncio.wait_for(ws.recv(), 20)
@@ -73,7 +89,18 @@ async def _viewer(url: str, topics: list[str]) -> tuple[str, dict, dict]:
             if isinstance(m, bytes) and m[0] == 1:  # Message Data: op, subscription, time
                 sid, t_ns = struct.unpack_from("<IQ", m, 1)
                 got[topics[sid]].append((t_ns, m[13:]))
-        return ws.subprotocol, chans, got
+            elif isinstance(m, bytes) and m[0] == 2:
+                clock.append(struct.unpack_from("<Q", m, 1)[0])
+        return {"subprotocol": ws.subprotocol, "first": first, "chans": chans, "got": got,
+                "clock": clock}  # fmt: skip
+
+
+async def _refused(url: str) -> str:
+    try:
+        async with websockets.connect(url, subprotocols=["some.other.v1"]):
+            return "accepted"
+    except websockets.InvalidStatus as exc:
+        return f"{exc.response.status_code} {exc.response.body.decode(errors='replace')}"
 
 
 async def _stalled(url: str) -> None:
@@ -84,7 +111,7 @@ async def _stalled(url: str) -> None:
     sock.connect((host, int(port)))
     async with websockets.connect(url, sock=sock, subprotocols=SUBPROTOCOLS, max_size=None,
                                   max_queue=1) as ws:  # fmt: skip
-        chans = await _advertised(ws, 9)
+        chans = await _advertised(ws, N_CHANNELS)
         subs = [{"id": i, "channelId": c["id"]} for i, c in enumerate(chans.values())]
         await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
         await asyncio.sleep(3600)  # until cancelled
@@ -108,28 +135,57 @@ def live_run(tmp_path_factory):
         url = m.group(1) if m else None
     assert url, "no live view URL on stderr"
 
-    async def both():
+    async def all_viewers():
+        refused = await _refused(url)
         stall = asyncio.create_task(_stalled(url))
         try:
-            return await _viewer(url, ["/truth", "/scene"])
+            old, new = await asyncio.gather(
+                _viewer(url, ["/truth", "/scene", "/robot"], ["foxglove.websocket.v1"]),
+                _viewer(url, ["/robot"], ["foxglove.sdk.v1"]),
+            )
         finally:
             stall.cancel()
+        return refused, old, new
 
-    sub, chans, got = asyncio.run(both())
+    refused, old, new = asyncio.run(all_viewers())
     out, err = proc.communicate(timeout=300)
     assert proc.returncode in (0, 1), err
-    return log, json.loads(out), sub, chans, got
+    return log, json.loads(out), old, new, refused
+
+
+def test_both_subprotocols_are_served_and_the_clock_comes_first(live_run):
+    log, summary, old, new, refused = live_run
+    assert old["subprotocol"] == "foxglove.websocket.v1"  # Lichtblick <= 1.21
+    assert new["subprotocol"] == "foxglove.sdk.v1"
+    assert refused.startswith("400 ") and "sec-websocket-protocol" in refused
+    r = open_log(log)
+    t_first = min(t for _, t, _ in r.decoded(["/truth"]))
+    t_last = max(t for _, t, _ in r.decoded(["/truth"]))
+    for v in (old, new):
+        # Server Info, then the run's clock, before the channels are advertised: the apps
+        # start their timeline at the clock they have then
+        assert v["first"][0] == "serverInfo" and v["first"][1][0] == "time", v["first"][:3]
+        assert t_first <= v["first"][1][1] <= t_last
+        # then the clock follows the run, never backwards, every 10 ms of simulated time
+        clock = np.array([v["first"][1][1], *v["clock"]], dtype=np.int64)
+        assert len(clock) > 100 and (np.diff(clock) >= 0).all() and clock[-1] <= t_last
+        assert np.median(np.diff(clock)) == 10_000_000
+        # the robot's shape, written once per run, comes to each viewer that subscribes (the
+        # SDK sends it to every subscriber of /robot then: the same message again)
+        logged = [(t, bytes(d)) for _, t, _, d in r.messages(["/robot"])]
+        assert len(logged) == 1 and logged[0][0] == t_first
+        assert v["got"]["/robot"] and set(v["got"]["/robot"]) == set(logged)
 
 
 def test_viewer_gets_truth_and_scene_at_their_logged_rates(live_run):
-    log, summary, sub, chans, got = live_run
-    assert sub == "foxglove.sdk.v1"
+    log, summary, old, _, _ = live_run
+    chans, got = old["chans"], old["got"]
     for topic, name in (("/truth", "hil.GroundTruth"), ("/scene", "foxglove.SceneUpdate")):
         c = chans[topic]
         assert c["encoding"] == "json" and c["schemaName"] == name
         assert c["schemaEncoding"] == "jsonschema" and json.loads(c["schema"]) == SCHEMAS[name]
-    assert {"/can/frames", "/can/signals", "/controller", "/estimator", "/tf",
-            "/emulator", "/events"} <= set(chans)  # fmt: skip
+    assert set(chans) == {"/can/frames", "/can/signals", "/controller", "/estimator", "/tf",
+                          "/emulator", "/events", "/truth", "/scene", "/robot"}  # fmt: skip
     # every 1 ms and every 100 ms of simulated time, with no gap, for seconds of the run
     for topic, dt_ns, at_least in (("/truth", 1_000_000, 2000), ("/scene", 100_000_000, 20)):
         t = np.array([x[0] for x in got[topic]], dtype=np.int64)
@@ -145,11 +201,12 @@ def test_viewer_gets_truth_and_scene_at_their_logged_rates(live_run):
 
 
 def test_a_viewer_that_never_reads_costs_the_run_nothing_and_is_counted(live_run):
-    log, summary, _, _, got = live_run
+    log, summary, old, _, _ = live_run
+    got = old["got"]
     assert summary["fell"] is False and summary["frames_lost"] == 0
     assert summary["deadline_misses"] == 0 and summary["commands_timed_out"] == 0
     live = summary["live"]
-    assert live["viewers"] == 2 and live["messages_served"] >= len(got["/truth"])
+    assert live["viewers"] == 3 and live["messages_served"] >= len(got["/truth"])
     assert live["outbox_overflows"] >= 1  # the stalled viewer's outbox filled: counted...
     events = [m["message"] for _, _, m in open_log(log).decoded(["/events"])]
     assert any("live view: a viewer fell behind" in e for e in events)  # ...and in the log

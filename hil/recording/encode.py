@@ -216,6 +216,11 @@ class Encoder:
         self.scene_every = scene_every
         self.from_wall = log_time_from_wall
         writer.add_schema("/can/signals", *S.signals_schema(contract.db, contract.profile))
+        #: What could not be drawn of the robot's shape (a mesh file that cannot be read)
+        self.shape_warnings: list[str] = []
+        if scene is not None:  # the robot's shape, once, at cycle 0's time
+            shape, self.shape_warnings = scene.robot(base_ns)
+            writer.write_raw(S.ROBOT_TOPIC, base_ns, _json(shape), base_ns)
         self._frames: list[str] = []
         self._signals: dict = {}
         self._t_first = 0

@@ -4,11 +4,17 @@
 `foxglove-sdk` in the recorder process (hil/recording/recorder.py): the same topics, the same
 JSON schemas and the same bytes as the MCAP log, with the log's (simulated) times, so a
 Foxglove or Lichtblick "Foxglove WebSocket" connection (ws://127.0.0.1:8765 by default) shows
-the run as it goes, with docs/foxglove-layout.json. It is never in the control path: the nodes
-hand their records to the recorder as for the log, and the recorder hands each message to the
-SDK only when a viewer subscribed to its topic (no viewer: nothing is done). The SDK queues
+the run as it goes, with docs/foxglove-layout.json. The port is served by `Bridge`
+(hil/recording/bridge.py), which takes both subprotocol names of the protocol
+(`foxglove.websocket.v1`, which Lichtblick releases before December 2025 offer alone, and the
+SDK's `foxglove.sdk.v1`) and hands each viewer to the SDK's server on a loopback port, with
+the run's time as its first Time message. It is never in the control path: the nodes hand
+their records to the recorder as for the log, and the recorder hands each message to the SDK
+only when a viewer subscribed to its topic (no viewer: nothing is done). The SDK queues
 `BACKLOG` messages per viewer and drops the oldest when a viewer falls behind; it says so in a
-warning (at most one per 30 s), which is counted here and written to /events.
+warning (at most one per 30 s), which is counted here and written to /events. Messages of the
+`LATCHED` topics (the robot's shape, /robot, written once per run) are kept and sent again to
+each viewer that subscribes.
 """
 
 from __future__ import annotations
@@ -17,13 +23,15 @@ import logging
 import re
 
 from hil.errors import UserError
+from hil.recording.schemas import LATCHED  # topics sent again to each new subscriber
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
 #: Messages the SDK queues per viewer (about 1 s of a 1 kHz run) before dropping the oldest.
 BACKLOG = 4096
-#: Server time is broadcast every this many ns of log time (the viewer's clock follows the run).
-TIME_EVERY_NS = 50_000_000
+#: Server time is broadcast every this many ns of log time while a viewer is connected (the
+#: viewer's clock follows the run; messages take their receive time from it).
+TIME_EVERY_NS = 10_000_000
 _LOSSY = "foxglove.websocket.connected_client.send_lossy"
 _SPEC = re.compile(r"^(?:(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-]+):)?(?P<port>\d{1,5})$")
 
@@ -54,21 +62,29 @@ class _OverflowCounter(logging.Handler):
 
 
 class LiveServer:
-    """A foxglove-sdk WebSocket server carrying the recorder's channels.
+    """A foxglove-sdk WebSocket server carrying the recorder's channels, behind a `Bridge`.
 
     schemas: topic -> (schema name, JSON schema) of the channels known at the start; more
     can be added with `add_channel` (e.g. /can/signals, whose schema comes from the DBC).
+    start_ns: log time of the run's cycle 0 (a viewer's clock before any message).
     """
 
-    def __init__(self, host: str, port: int, schemas: dict[str, tuple[str, dict]]) -> None:
+    def __init__(
+        self, host: str, port: int, schemas: dict[str, tuple[str, dict]], start_ns: int = 0
+    ) -> None:
         import foxglove
         from foxglove import Capability, Channel, Schema
+
+        from hil.recording.bridge import Bridge
 
         self._Channel, self._Schema = Channel, Schema
         self.ctx = foxglove.Context()
         self.subscribers: dict[str, int] = {}
         self.clients: set[int] = set()
         self.clients_seen = 0
+        self.latched: dict[str, tuple[int, bytes]] = {}
+        self._clock = int(start_ns)  # latest log time seen (ns)
+        self._sent = -(1 << 62)  # last time broadcast
         listener = self._listener()
         self.overflow = _OverflowCounter()
         # the SDK logs through Python logging: its INFO lines stay quiet, but the one saying a
@@ -79,24 +95,36 @@ class LiveServer:
         lg.setLevel(logging.INFO)
         lg.propagate = False
         foxglove.set_log_level("INFO")
+        self.channels: dict[str, object] = {}
+        for topic, (name, schema) in schemas.items():
+            self.add_channel(topic, name, schema)
         try:
+            # the SDK's own server, for the bridge only
             self.server = foxglove.start_server(
                 name="hoap3-hil",
-                host=host,
-                port=port,
+                host="127.0.0.1",
+                port=0,
                 context=self.ctx,
                 server_listener=listener,
                 capabilities=[Capability.Time],
                 message_backlog_size=BACKLOG,
             )
         except Exception as exc:  # the SDK raises its own error type for a bind failure
-            raise UserError(f"--live {host}:{port}: cannot serve there ({exc})") from None
-        self.host, self.port = host, self.server.port
-        self.channels: dict[str, object] = {}
-        for topic, (name, schema) in schemas.items():
-            self.add_channel(topic, name, schema)
+            raise UserError(f"--live {host}:{port}: cannot start the server ({exc})") from None
+        try:
+            self.bridge = Bridge(host, port, self.server.port, self.now_ns)
+        except OSError as exc:
+            self.server.stop()
+            raise UserError(
+                f"--live {host}:{port}: cannot serve there ({exc.strerror or exc}); "
+                "give a free port, or 0 for any"
+            ) from None
+        self.host, self.port = host, self.bridge.port
         self.served = 0
-        self._last_time = -(1 << 62)
+
+    def now_ns(self) -> int:
+        """The run's current log time (ns): the clock a new viewer starts from."""
+        return self._clock
 
     def _listener(self):
         live = self
@@ -107,6 +135,9 @@ class LiveServer:
                 if client.id not in live.clients:
                     live.clients.add(client.id)
                     live.clients_seen += 1
+                got = live.latched.get(channel.topic)
+                if got is not None:  # the SDK delivers it to the new subscriber (and others)
+                    live.channels[channel.topic].log(got[1], log_time=got[0])
 
             def on_unsubscribe(self, client, channel) -> None:
                 n = live.subscribers.get(channel.topic, 0) - 1
@@ -131,14 +162,19 @@ class LiveServer:
         )
 
     def log(self, topic: str, log_time_ns: int, data: bytes) -> None:
-        """Hand one message (JSON bytes) to the viewers subscribed to `topic`, if any."""
+        """Hand one message (JSON bytes) to the viewers subscribed to `topic`, if any, and the
+        run's time to every connected viewer every TIME_EVERY_NS of log time."""
+        if log_time_ns > self._clock:
+            self._clock = log_time_ns
+            if self._clock - self._sent >= TIME_EVERY_NS and self.bridge.viewers:
+                self._sent = self._clock
+                self.server.broadcast_time(self._clock)
+        if topic in LATCHED:
+            self.latched[topic] = (log_time_ns, data)
         if not self.subscribers.get(topic):
             return
         self.channels[topic].log(data, log_time=log_time_ns)
         self.served += 1
-        if log_time_ns - self._last_time >= TIME_EVERY_NS:
-            self._last_time = log_time_ns
-            self.server.broadcast_time(log_time_ns)
 
     def report(self) -> dict:
         """What the live view did: its URL, viewers, messages served, SDK outbox overflows."""
@@ -154,6 +190,7 @@ class LiveServer:
         reading would hold it forever, so it gets `timeout_s` (the process is ending)."""
         import threading
 
+        self.bridge.close(timeout_s)
         t = threading.Thread(target=self.server.stop, name="hil-live-stop", daemon=True)
         t.start()
         t.join(timeout_s)

@@ -178,6 +178,8 @@ def _main(q, failed, status, path: str | None, opts: dict, extra: tuple = ()) ->
         # the first event: what runs (so /events has a message in every log, and the Log
         # panel shows the run it belongs to)
         enc.event(enc.t(0), LOG_INFO, "recorder", start_message(opts["metadata"]))
+        for w in enc.shape_warnings:  # what of the URDF's geometry the 3D panel will not show
+            enc.event(enc.t(0), LOG_WARNING, "recorder", f"robot shape: {w}")
         dropped = {}
         if extra:
             q = _merged(q, extra, QUEUE_BATCHES)

@@ -2,7 +2,9 @@
 
 Link placements come from the SESC model's forward kinematics (rooted at WAIST) at the true
 joint positions, placed in the world by the true WAIST pose, so the node processes pay nothing
-for the scene. Frames: ``world``, ``ramp`` and one per robot body.
+for the scene. Frames: ``world``, ``ramp`` and one per URDF link (a body's frame, or a link on
+a fixed joint at its constant place on its body, e.g. HEAD, R_FOOT). The robot's shape (the
+URDF's geometry on those frames, hil/recording/robot_shape.py) is `robot`, written once.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 import sesc
+from hil.recording.robot_shape import robot_entities
 from hil.recording.schemas import SCENE_PRIMITIVES
 
 ROOT = "WAIST"
@@ -111,6 +114,30 @@ class SceneBuilder:
         self.bus_idx = np.array([names.index(j) for j in bus_joints if j in names], dtype=np.intp)
         self._bus_sel = np.array([j in names for j in bus_joints], dtype=bool)
         self.size = platform_size_m
+        self.urdf_path = urdf_path
+        self.fixed = self._fixed_frames(tree)
+
+    def _fixed_frames(self, tree) -> list[tuple[str, str, dict, dict]]:
+        """(link, its body, translation, rotation) of every link on a fixed joint: constant."""
+        body_of = {tree.root: tree.root}
+        for e in tree.edges:
+            body_of[e.target] = body_of[e.source] if e.joint.type == "fixed" else e.target
+        q0 = np.zeros(self.model.nq)
+        out = []
+        for name in self.model.frame_names:
+            body = body_of[name]
+            if body == name:
+                continue
+            Rl, pl = self.model.frame_placement(q0, name)
+            Rb, pb = self.model.frame_placement(q0, body)
+            out.append((name, body, _v(Rb.T @ (pl - pb)), _q(quat_from_matrix(Rb.T @ Rl))))
+        return out
+
+    def robot(self, t_ns: int) -> tuple[dict, list[str]]:
+        """(foxglove.SceneUpdate of the robot's shape, warnings): the URDF's geometry, one
+        entity per link locked to its frame, to be written once (topic /robot)."""
+        entities, warns = robot_entities(self.urdf_path, _time(t_ns))
+        return {"deletions": [], "entities": entities}, warns
 
     def build(self, t_ns: int, truth: dict) -> tuple[dict, dict]:
         """(FrameTransforms, SceneUpdate) messages of one truth record (hil.GroundTruth)."""
@@ -156,6 +183,9 @@ class SceneBuilder:
                     "rotation": dict(zip("xyzw", Q[k], strict=True)),
                 }
             )
+        for name, body, p, q in self.fixed:
+            tfs.append({"timestamp": ts, "parent_frame_id": body, "child_frame_id": name,
+                        "translation": p, "rotation": q})  # fmt: skip
         n = A0[:, 2]
         o = np.round(origins, 4).tolist()
         bones = []

@@ -225,7 +225,13 @@ TOPICS: dict[str, str] = {
     "/emulator": "hil.EmulatorCycle",
     "/controller": "hil.ControllerCycle",
     "/estimator": "hil.SlopeEstimate",
+    "/robot": "foxglove.SceneUpdate",
 }
+#: The robot's shape (the URDF's geometry), written once per log (hil/recording/robot_shape.py).
+ROBOT_TOPIC = "/robot"
+#: Topics written once per run: repeated at the start of each rolled-over file and sent again
+#: to each live viewer that subscribes (hil/recording/writer.py, live.py).
+LATCHED = (ROBOT_TOPIC,)
 
 
 def signals_schema(db, profile: str) -> tuple[str, dict]:

@@ -11,7 +11,8 @@ apart: 5 % smaller than interleaved. A chunk is closed when it reaches `chunk_by
 `max_flush_s` of wall time in any case: a SIGKILL loses at most the open chunk, <= 1 s of wall
 time or 0.5 s of log time, <= 5 s of wall time (the defaults). Files roll over every
 `rollover_s` of log time: ``run.mcap``, ``run.001.mcap``, ``run.002.mcap``... each
-self-contained (schemas, attachments, metadata repeated).
+self-contained (schemas, attachments, metadata and the once-per-run messages of
+`schemas.LATCHED`, the robot's shape, repeated at its start).
 """
 
 from __future__ import annotations
@@ -161,6 +162,7 @@ class LogWriter:
         self.rollover_ns = None if not rollover_s else int(rollover_s * 1e9)
         self._opener = opener
         self._extra_schemas: dict[str, tuple[str, dict]] = {}
+        self._latched: dict[str, bytes] = {}  # S.LATCHED topics: repeated in each file
         self.paths: list[Path] = []
         self.messages = 0
         self.bytes_closed = 0
@@ -228,6 +230,7 @@ class LogWriter:
         """Append one message already encoded (JSON bytes); roll over / flush when due."""
         if self._w is None:
             raise LogWriteError(f"log {str(self.base)!r}: writer closed")
+        rolled = False
         if self.rollover_ns is not None:
             if self._file_t0 is None:
                 self._file_t0 = log_time_ns
@@ -235,6 +238,12 @@ class LogWriter:
                 self._finish_file()
                 self._open(len(self.paths))
                 self._file_t0 = log_time_ns
+                rolled = True
+        if topic in S.LATCHED:
+            self._latched[topic] = data
+        elif rolled:  # each file stands alone: the once-per-run messages again, at its start
+            for t, d in self._latched.items():
+                self.write_raw(t, log_time_ns, d)
         cid = self._channels.get(topic)
         try:
             if cid is None:
