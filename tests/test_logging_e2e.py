@@ -86,6 +86,23 @@ def test_log_has_every_channel_and_the_run_config(run_log):
     )
 
 
+def test_stability_margin_in_every_truth_message_follows_the_robots(run_log):
+    """Every /truth message has the margin (issue #23); between the robot's own values
+    (contact cycles, every 10th) the recorder's stay within 1 mm of them: the CoM moves
+    little in 9 ms."""
+    log, summary = run_log
+    truth = [m for _, _, m in open_log(log).decoded(["/truth"])]
+    assert len(truth) == 2400 and all("stability_margin_m" in m for m in truth)
+    robot = {m["cycle"]: m["stability_margin_m"] for m in truth if "fell" in m}
+    assert sorted(robot) == list(range(0, 2400, 10))
+    for m in truth:
+        k = m["cycle"]
+        if k not in robot:
+            near = [robot[k - k % 10]] + ([robot[k - k % 10 + 10]] if k < 2390 else [])
+            assert min(abs(m["stability_margin_m"] - v) for v in near) < 1e-3, k
+    assert min(robot.values()) * 1e3 == pytest.approx(summary["stability_margin_min_mm"], abs=2e-3)
+
+
 def test_controller_replays_bit_for_bit_and_deterministically(run_log):
     log, _ = run_log
     a = check_controller(open_log(log))

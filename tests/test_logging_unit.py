@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import errno
 import json
+import math
 import os
 import subprocess
 import sys
@@ -21,6 +22,7 @@ from hil.analysis import analyse, open_log
 from hil.cli import main as hil_main
 from hil.errors import UserError
 from hil.recording import SCHEMAS, TOPICS, LogWriteError, LogWriter, preflight, rollover_path
+from hil.recording.encode import SupportPolygon
 from hil.recording.schemas import signals_schema
 
 
@@ -413,3 +415,39 @@ def test_writer_refuses_writes_after_close(tmp_path):
     w.close()
     with pytest.raises(UserError):
         w.write("/events", BASE_NS, {})
+
+
+def test_support_polygon_margin_is_the_robots_definition():
+    """hil/recording's margin (recorder side) against robot_emu's own (the truth's)."""
+    from robot_emu.world import _hull, signed_distance_to_polygon
+
+    rng = np.random.default_rng(3)
+    for n in (0, 1, 2, 3, 5, 8, 12):
+        for _ in range(20):
+            pts = rng.uniform(-0.1, 0.1, (n, 2))
+            hull = np.array(_hull([tuple(p) for p in pts.tolist()]), dtype=float).reshape(-1, 2)
+            poly = SupportPolygon(hull)
+            for px, py in rng.uniform(-0.15, 0.15, (10, 2)).tolist():
+                ref = signed_distance_to_polygon(np.array([px, py]), hull)
+                got = poly.margin(px, py)
+                assert (math.isnan(got) and math.isnan(ref)) or got == pytest.approx(ref, abs=1e-12)
+
+
+def test_stability_margin_is_in_every_truth_message(synth):
+    """On contact cycles the robot's own value; between them this cycle's CoM against the last
+    contact cycle's polygon, by robot_emu's definition (issue #23: the plot legend was blank
+    at 9 cycles in 10)."""
+    from robot_emu.world import signed_distance_to_polygon
+
+    path, fed = synth
+    truth = [m for _, _, m in open_log(path).decoded(["/truth"])]
+    assert len(truth) == 400 and all("stability_margin_m" in m for m in truth)
+    poly = None
+    for rec, m in zip(fed["truth"], truth, strict=True):
+        if rec[10] is not None:
+            poly = np.asarray(rec[10][2])
+            assert m["stability_margin_m"] == pytest.approx(rec[10][1], abs=1e-6)
+        else:
+            ref = signed_distance_to_polygon(rec[8][:2], poly)
+            assert m["stability_margin_m"] == pytest.approx(ref, abs=1e-6)
+            assert "support_polygon_xy_m" not in m and "fell" not in m  # contact cycles only

@@ -407,9 +407,9 @@ class _Pass:
     # -- /truth -------------------------------------------------------------------------
     def truth_chunk(self, block: Block, start, end) -> None:
         f = _read(_TRUTH, block, start, end)
-        # contact cycles: fell is on each of them (format 2 leaves out a centre or margin that
-        # is not finite; format 1 wrote null)
-        have = f.has("fell") | f.has("stability_margin_m") | f.has("support_centre_xy_m[0]")
+        # contact cycles: fell is on each of them (format 2 leaves out a centre that is not
+        # finite; format 1 wrote null); the margin is on every cycle since issue #23
+        have = f.has("fell") | f.has("support_centre_xy_m[0]")
         have = have.astype(float)
         cols = np.column_stack([f.icol("cycle"), f.f[:, 1:10], f.col("fell"), have])
         self.queue("/truth", cols, block, (start, end))

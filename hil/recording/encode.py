@@ -191,6 +191,39 @@ def _timing_text(seconds) -> str:
     return out
 
 
+class SupportPolygon:
+    """A CCW convex support polygon (world XY, m, as robot_emu's truth gives it) and the
+    signed distance of a point to its edge, as robot_emu/world.py defines the stability
+    margin: > 0 inside, < 0 outside (the distance to the polygon), NaN for no polygon."""
+
+    def __init__(self, points) -> None:
+        pts = [(float(x), float(y)) for x, y in np.asarray(points, dtype=float).reshape(-1, 2)]
+        n = len(pts)
+        self.closed = n >= 3
+        self.edges = []
+        for i in range(n if n >= 3 else max(1, n - 1) if n else 0):
+            ax, ay = pts[i]
+            bx, by = pts[(i + 1) % n]
+            ex, ey = bx - ax, by - ay
+            L2 = ex * ex + ey * ey
+            self.edges.append((ax, ay, ex, ey, L2, math.sqrt(L2)))
+
+    def margin(self, px: float, py: float) -> float:
+        if not self.edges:
+            return math.nan
+        inside = self.closed
+        d_in = d_out = math.inf
+        for ax, ay, ex, ey, L2, L in self.edges:
+            if self.closed:
+                d = (ex * (py - ay) - ey * (px - ax)) / L
+                if d < 0:
+                    inside = False
+                d_in = min(d_in, d)
+            t = 0.0 if L2 == 0 else min(1.0, max(0.0, ((px - ax) * ex + (py - ay) * ey) / L2))
+            d_out = min(d_out, math.hypot(ax + t * ex - px, ay + t * ey - py))
+        return d_in if inside else -d_out
+
+
 class Encoder:
     """Writes the channels of one run. base_ns: log time of cycle 0; dt_ns: cycle period.
 
@@ -229,6 +262,7 @@ class Encoder:
         self._emu_prev = None
         self._emu_state = None
         self._last_t_s = math.nan
+        self._support: SupportPolygon | None = None  # of the last contact cycle
         self._ctrl_prev = (None, 0)
         self.fell_logged = False
         self.counts = {"frames": 0, "truth": 0, "controller": 0, "events": 0}
@@ -338,8 +372,17 @@ class Encoder:
         text += timing
         fell = False
         poly = None
-        if c is not None:
+        if c is None:
+            # between contact cycles: the margin of this cycle's CoM to the support polygon of
+            # the last contact cycle (at most CONTACT_EVERY - 1 cycles old), so every message
+            # has one (the apps' plots and legends read each message)
+            if self._support is not None:
+                m = _r6(self._support.margin(float(com[0]), float(com[1])))[0]
+                if m - m == 0.0:
+                    text += f',"stability_margin_m":{m!r}'
+        else:
             corners, margin, poly, contact, fell, fell_reason, base_p, base_q, q = c
+            self._support = SupportPolygon(poly)
             corners = np.asarray(corners, dtype=float).reshape(-1, 2)
             centre = corners.mean(axis=0) if len(corners) else np.full(2, np.nan)
             poly = np.round(np.asarray(poly, float).reshape(-1, 2), 5)

@@ -98,7 +98,12 @@ GROUND_TRUTH = _obj(
             NUM, 3, "vertical projection of the CoM on the ramp plane (scene cycles only)"
         ),
         "support_centre_xy_m": _arr(NUM, 2, "mean of the sole corners in contact, world XY"),
-        "stability_margin_m": _d(NUM, "signed distance to the support polygon edge (<0 out)"),
+        "stability_margin_m": _d(
+            NUM,
+            "signed distance of the CoM's vertical projection to the support polygon edge "
+            "(<0 out), every cycle: the robot's own on contact cycles, between them the "
+            "recorder's, of this cycle's CoM to the last contact cycle's polygon",
+        ),
         "support_polygon_xy_m": _arr(
             _obj({"x": NUM, "y": NUM}, title="hil.PointXY"),
             None,
@@ -125,8 +130,9 @@ GROUND_TRUTH = _obj(
     desc="Simulator ground truth of one cycle (never on the robot's bus), with the robot "
     "node's timing of the previous cycle (one record late: cycle - 1's work and command "
     "latency are known at this cycle's tick). Contact-derived fields, base pose and q_rad are "
-    "present every 10th cycle (the emulator's trace rate). publish_time: when SYNC(cycle) went "
-    "out, ns (monotonic clock shifted to the epoch once: differences are SYNC periods)",
+    "present every 10th cycle (the emulator's trace rate); stability_margin_m every cycle. "
+    "publish_time: when SYNC(cycle) went out, ns (monotonic clock shifted to the epoch once: "
+    "differences are SYNC periods)",
 )
 
 EMU_FIELDS = ("cycle", "t_s", "t_wall_ns", "command_ok", "servo_hold", "deadline_misses",
