@@ -22,8 +22,9 @@ from pathlib import Path
 
 from hil.recording.schemas import SCENE_PRIMITIVES
 
-#: Colour of geometry without a URDF material (collision geometry has none).
-DEFAULT_RGBA = (0.72, 0.74, 0.8, 1.0)
+#: Colour of geometry without a URDF material (collision geometry has none): translucent, so
+#: the CoM and the SESC chain inside the body show.
+DEFAULT_RGBA = (0.72, 0.74, 0.8, 0.55)
 MEDIA_TYPES = {
     ".stl": "model/stl",
     ".dae": "model/vnd.collada+xml",

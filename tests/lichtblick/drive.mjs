@@ -8,7 +8,7 @@
 // browser for the whole session; each page gets a browser context of its own (fresh storage, so
 // the default layout applies). Commands are JSON lines on stdin, one JSON line answers each:
 //
-//   {"op": "layout", "name": N, "text": JSON}      a layout served at /app/N/
+//   {"op": "layout", "name": N, "text": JSON}      a layout served at /app/N/ ("path": or a file)
 //   {"op": "file", "name": N, "path": P}           a file served at /files/N
 //   {"op": "open", "layout": N, "query": Q}        a new page at /app/N/?Q  -> {"page": id}
 //   {"op": "wait_text", "page", "selector", "text", "timeout_s"}  until innerText has text
@@ -20,7 +20,7 @@
 //   {"op": "shot", "page", "path", "clip"?}        PNG screenshot of the page (or a clip)
 //   {"op": "eval", "page", "js"}                   the value of a JS expression in the page
 //   {"op": "console", "page"}                      console errors / warnings and page errors
-//   {"op": "close", "page"} / {"op": "quit"}
+//   {"op": "sleep", "s": S} / {"op": "close", "page"} / {"op": "quit"}
 //
 // Prints {"ready": true, "port": N, "chromium": VERSION} first. An answer has "error" when the
 // command failed (the session goes on). Exit status 2 on bad usage.
@@ -144,9 +144,10 @@ async function page(id) {
 }
 
 const ops = {
-  async layout({ name, text }) {
-    JSON.parse(text);
-    layouts.set(name, text);
+  async layout({ name, text, path: file }) {
+    const body = text ?? fs.readFileSync(file, "utf8");
+    JSON.parse(body);
+    layouts.set(name, body);
     return { url: `${base}/app/${name}/` };
   },
   async file({ name, path: file }) {
@@ -241,6 +242,10 @@ const ops = {
   async eval({ page: id, js }) {
     const { pg } = await page(id);
     return { value: await pg.evaluate(js) };
+  },
+  async sleep({ s }) {
+    await new Promise((resolve) => setTimeout(resolve, (s ?? 1) * 1000));
+    return {};
   },
   async console({ page: id }) {
     const { log } = await page(id);
