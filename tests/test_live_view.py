@@ -211,3 +211,39 @@ def test_a_viewer_that_never_reads_costs_the_run_nothing_and_is_counted(live_run
     events = [m["message"] for _, _, m in open_log(log).decoded(["/events"])]
     assert any("live view: a viewer fell behind" in e for e in events)  # ...and in the log
     assert len(got["/truth"]) >= 2000  # the reading viewer was not held back by the other
+
+
+def test_a_port_in_use_is_one_clear_error():
+    from hil.recording.live import LiveServer
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(UserError) as exc:
+            LiveServer("127.0.0.1", port, {})
+    msg = str(exc.value)
+    assert msg.startswith(f"--live 127.0.0.1:{port}: cannot serve there (") and "\n" not in msg
+    assert "address already in use" in msg.lower() and msg.endswith(
+        "give a free port, or 0 for any"
+    )
+
+
+def test_the_bridge_rewrites_only_an_old_only_handshake():
+    from hil.recording.bridge import rewrite_request, rewrite_response
+
+    def req(protocols: str) -> bytes:
+        head = "GET / HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\n"
+        head += f"Sec-WebSocket-Protocol: {protocols}\r\n"
+        return (head + "Sec-WebSocket-Extensions: permessage-deflate\r\n\r\n").encode()
+
+    head, old = rewrite_request(req("foxglove.websocket.v1"))
+    assert old and b"Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n" in head
+    assert b"Extensions" not in head and head.endswith(b"\r\n\r\n")
+    for both in ("foxglove.websocket.v1, foxglove.sdk.v1", "foxglove.sdk.v1"):
+        head, old = rewrite_request(req(both))
+        assert not old and f"Sec-WebSocket-Protocol: {both}\r\n".encode() in head
+    head, old = rewrite_request(req("other.v1"))  # the SDK answers it (400)
+    assert not old and b"Sec-WebSocket-Protocol: other.v1\r\n" in head
+    answer = b"HTTP/1.1 101 Switching Protocols\r\nsec-websocket-protocol: foxglove.sdk.v1\r\n\r\n"
+    assert rewrite_response(answer) == answer.replace(b"foxglove.sdk.v1", b"foxglove.websocket.v1")
