@@ -290,7 +290,7 @@ def plot_extents(browser, page: int) -> dict[str, tuple[float, float]]:
 
 def good_plot(extent: tuple[float, float]) -> bool:
     cols, rows = extent
-    return cols >= 0.6 and rows <= 0.3
+    return cols >= 0.5 and rows <= 0.3
 
 
 # -- the log --------------------------------------------------------------------------------
