@@ -143,6 +143,7 @@ class Bridge:
                 )
             except OSError as exc:
                 failure.append(exc)
+                self._loop.close()
                 started.set()
                 return
             started.set()
