@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import errno
 import json
+import math
 import os
 import subprocess
 import sys
@@ -12,6 +13,7 @@ import sys
 import cantools
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from test_logging_util import BASE_NS, check, write_synthetic
 
@@ -20,6 +22,7 @@ from hil.analysis import analyse, open_log
 from hil.cli import main as hil_main
 from hil.errors import UserError
 from hil.recording import SCHEMAS, TOPICS, LogWriteError, LogWriter, preflight, rollover_path
+from hil.recording.encode import SupportPolygon
 from hil.recording.schemas import signals_schema
 
 
@@ -165,7 +168,27 @@ def test_rollover_files_are_each_complete(tmp_path):
     assert all(rec.complete for rec in r.recovery)
     for p in parts:  # each file stands alone: its own DBC attachment
         assert "contract.dbc" in open_log(p).preload().attachments
+        assert "/events" in _channels(p)  # and its /events channel (issue #23)
     assert analyse(r).summary["sim_time_s"] == pytest.approx(0.25)
+
+
+def _channels(path) -> dict[str, tuple[str, int]]:
+    """topic -> (schema name, message count), from the file's summary (the mcap library)."""
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    counts = summary.statistics.channel_message_counts
+    return {c.topic: (summary.schemas[c.schema_id].name, counts.get(c.id, 0))
+            for c in summary.channels.values()}  # fmt: skip
+
+
+def test_events_channel_is_in_a_log_where_nothing_happened(tmp_path):
+    """The apps list a topic only from its channel: without one, the layout's Log panel on
+    /events waits forever and a Raw Messages panel shows the topic in red (issue #23)."""
+    w = LogWriter(tmp_path / "quiet.mcap", rollover_s=None)
+    w.write("/truth", BASE_NS, {"cycle": 0, "t_s": 0.0})
+    w.close()
+    assert _channels(tmp_path / "quiet.mcap") == {"/events": ("foxglove.Log", 0),
+                                                  "/truth": ("hil.GroundTruth", 1)}  # fmt: skip
 
 
 def _truncate_copy(src, dst, keep: int):
@@ -392,3 +415,39 @@ def test_writer_refuses_writes_after_close(tmp_path):
     w.close()
     with pytest.raises(UserError):
         w.write("/events", BASE_NS, {})
+
+
+def test_support_polygon_margin_is_the_robots_definition():
+    """hil/recording's margin (recorder side) against robot_emu's own (the truth's)."""
+    from robot_emu.world import _hull, signed_distance_to_polygon
+
+    rng = np.random.default_rng(3)
+    for n in (0, 1, 2, 3, 5, 8, 12):
+        for _ in range(20):
+            pts = rng.uniform(-0.1, 0.1, (n, 2))
+            hull = np.array(_hull([tuple(p) for p in pts.tolist()]), dtype=float).reshape(-1, 2)
+            poly = SupportPolygon(hull)
+            for px, py in rng.uniform(-0.15, 0.15, (10, 2)).tolist():
+                ref = signed_distance_to_polygon(np.array([px, py]), hull)
+                got = poly.margin(px, py)
+                assert (math.isnan(got) and math.isnan(ref)) or got == pytest.approx(ref, abs=1e-12)
+
+
+def test_stability_margin_is_in_every_truth_message(synth):
+    """On contact cycles the robot's own value; between them this cycle's CoM against the last
+    contact cycle's polygon, by robot_emu's definition (issue #23: the plot legend was blank
+    at 9 cycles in 10)."""
+    from robot_emu.world import signed_distance_to_polygon
+
+    path, fed = synth
+    truth = [m for _, _, m in open_log(path).decoded(["/truth"])]
+    assert len(truth) == 400 and all("stability_margin_m" in m for m in truth)
+    poly = None
+    for rec, m in zip(fed["truth"], truth, strict=True):
+        if rec[10] is not None:
+            poly = np.asarray(rec[10][2])
+            assert m["stability_margin_m"] == pytest.approx(rec[10][1], abs=1e-6)
+        else:
+            ref = signed_distance_to_polygon(rec[8][:2], poly)
+            assert m["stability_margin_m"] == pytest.approx(ref, abs=1e-6)
+            assert "support_polygon_xy_m" not in m and "fell" not in m  # contact cycles only

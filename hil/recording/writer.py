@@ -11,7 +11,8 @@ apart: 5 % smaller than interleaved. A chunk is closed when it reaches `chunk_by
 `max_flush_s` of wall time in any case: a SIGKILL loses at most the open chunk, <= 1 s of wall
 time or 0.5 s of log time, <= 5 s of wall time (the defaults). Files roll over every
 `rollover_s` of log time: ``run.mcap``, ``run.001.mcap``, ``run.002.mcap``... each
-self-contained (schemas, attachments, metadata repeated).
+self-contained (schemas, attachments, metadata and the once-per-run messages of
+`schemas.LATCHED`, the robot's shape, repeated at its start).
 """
 
 from __future__ import annotations
@@ -33,6 +34,9 @@ from hil.recording import schemas as S
 PROFILE = "hoap3-hil"
 #: Free space required before a run starts, beyond the estimated log size (bytes).
 MIN_FREE_BYTES = 64 * 1024 * 1024
+#: Channels every file has from its start, even with no message: the apps list a topic only
+#: from its channel, and a layout's panel on a missing topic waits forever (issue #23).
+ALWAYS = ("/events",)
 
 
 #: zstd parameters of the chunks. mcap's Writer calls zstandard.compress() at the default level
@@ -158,6 +162,7 @@ class LogWriter:
         self.rollover_ns = None if not rollover_s else int(rollover_s * 1e9)
         self._opener = opener
         self._extra_schemas: dict[str, tuple[str, dict]] = {}
+        self._latched: dict[str, bytes] = {}  # S.LATCHED topics: repeated in each file
         self.paths: list[Path] = []
         self.messages = 0
         self.bytes_closed = 0
@@ -186,12 +191,14 @@ class LogWriter:
             for name, data in self.metadata.items():
                 self._w.add_metadata(name, data)
             self._w.add_metadata("format", dict(S.FORMAT_METADATA))
+            self._schema_ids: dict[str, int] = {}
+            self._channels: dict[str, int] = {}
+            for topic in ALWAYS:  # a channel of its own in every file, messages or not
+                self._channel(topic)
             self._f.flush()
         except OSError as exc:
             raise _fail(path, exc) from None
         self.paths.append(path)
-        self._schema_ids: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
         self._file_t0 = None
         self._last_flush = time.monotonic()
 
@@ -223,6 +230,7 @@ class LogWriter:
         """Append one message already encoded (JSON bytes); roll over / flush when due."""
         if self._w is None:
             raise LogWriteError(f"log {str(self.base)!r}: writer closed")
+        rolled = False
         if self.rollover_ns is not None:
             if self._file_t0 is None:
                 self._file_t0 = log_time_ns
@@ -230,6 +238,12 @@ class LogWriter:
                 self._finish_file()
                 self._open(len(self.paths))
                 self._file_t0 = log_time_ns
+                rolled = True
+        if topic in S.LATCHED:
+            self._latched[topic] = data
+        elif rolled:  # each file stands alone: the once-per-run messages again, at its start
+            for t, d in self._latched.items():
+                self.write_raw(t, log_time_ns, d)
         cid = self._channels.get(topic)
         try:
             if cid is None:
