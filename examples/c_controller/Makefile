@@ -14,7 +14,7 @@ CANTOOLS ?= $(PYTHON) -m cantools
 CC ?= cc
 CFLAGS ?= -O2
 WARN := -std=c99 -Wall -Wextra -Werror -pedantic
-B := build
+B ?= build
 PROFILES := fd classic
 # the DBCs in this checkout, if it is one: a changed contract rebuilds the generated code
 DBC_SOURCES := $(wildcard ../../canlink/hoap3_*.dbc)

@@ -452,7 +452,8 @@ class Controller:
                         sig[s.name] = next(joints)
             else:
                 sig["state"] = state
-            data = bytearray(m.db.encode(sig, scaling=False, padding=True, strict=True))
+            # unused bits and padding 0 (cantools' padding=True would set them to 1)
+            data = bytearray(m.db.encode(sig, scaling=False, padding=False, strict=True))
             crc = cantools.autosar.compute_profile5_crc(bytes(data), m.frame_id)
             data[0], data[1] = crc & 0xFF, crc >> 8
             out.append(can.Message(arbitration_id=m.frame_id, data=bytes(data),

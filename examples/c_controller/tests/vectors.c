@@ -65,7 +65,7 @@ int main(void)
         char *tok[64];
         int n = 0;
         char *t = strtok(line, " \t\r\n");
-        uint8_t buf[PROFILE_MAX_FRAME];
+        uint8_t buf[2 * PROFILE_MAX_FRAME]; /* room for over-long test frames */
         while (t && n < 64) {
             tok[n++] = t;
             t = strtok(NULL, " \t\r\n");
