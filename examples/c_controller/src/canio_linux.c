@@ -24,7 +24,7 @@ int canio_open(const char *name, int fd, char *err, size_t err_len)
 {
     struct sockaddr_can addr;
     struct ifreq ifr;
-    int s, on = 1;
+    int s, mtu_sock, on = 1;
     unsigned idx;
     if (strlen(name) == 0 || strlen(name) >= IFNAMSIZ) {
         snprintf(err, err_len, "--bus %s: not an interface name (1 to %d characters, e.g. vcan0)",
@@ -50,7 +50,10 @@ int canio_open(const char *name, int fd, char *err, size_t err_len)
     }
     memset(&ifr, 0, sizeof(ifr));
     strncpy(ifr.ifr_name, name, IFNAMSIZ - 1);
-    if (ioctl(s, SIOCGIFMTU, &ifr) == 0) {
+    /* CAN sockets do not answer SIOCGIFMTU; an IP datagram socket does (for any interface) */
+    mtu_sock = socket(AF_INET, SOCK_DGRAM, 0);
+    if (mtu_sock >= 0 && ioctl(mtu_sock, SIOCGIFMTU, &ifr) == 0) {
+        close(mtu_sock);
         if (fd && ifr.ifr_mtu != (int)CANFD_MTU) {
             snprintf(err, err_len,
                      "--bus %s: mtu %d, CAN FD (profile fd) needs %d (ip link set %s mtu 72), or "
@@ -64,6 +67,8 @@ int canio_open(const char *name, int fd, char *err, size_t err_len)
             close(s);
             return -1;
         }
+    } else if (mtu_sock >= 0) {
+        close(mtu_sock);
     }
     if (fd && setsockopt(s, SOL_CAN_RAW, CAN_RAW_FD_FRAMES, &on, sizeof(on)) != 0) {
         snprintf(err, err_len, "--bus %s: CAN FD frames not supported (%s)", name,
