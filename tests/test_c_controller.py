@@ -363,8 +363,11 @@ def test_law_counters_a_tilt_with_the_ankles_and_feedback_off_holds(built, profi
     """The trunk tilts (the ramp under still joints): with kp = 1 the ankle pitch joints turn
     by the pitch (a positive ankle pitch leans the legs back), the ankle roll joints by the
     roll and the hip roll joints by minus the roll (the legs lean left for a roll to the
-    left); with --no-feedback the posture of the first packet is held, joint for joint. (The
-    reference is the first packet's accelerometer sample: 0.73 deg per count, noise 1 count.)"""
+    left); with --no-feedback the posture of the first packet is held, joint for joint.
+
+    The reference is the slope of the first packet, from its one accelerometer sample (0.73
+    deg per count, noise 1 count here): the offsets are the tilt plus that sample's error,
+    which the test computes from the sample (decoded by canlink) and the true lean."""
     n = 3000 if profile == "fd" else 1500  # the filters settle (tau 0.5 s, slope 0.3 s)
 
     def tilt(k):
@@ -374,16 +377,22 @@ def test_law_counters_a_tilt_with_the_ankles_and_feedback_off_holds(built, profi
     frames = _robot_stream(profile, n, 2, faults=False, tilt=tilt)
     sent, counters, _ = c_replay(frames, profile)
     assert counters["cycles"] == n and counters["frames_rejected"] == 0
+    first = canlink.load_contract(profile).controller_rx()
+    pkt = next(p for m in frames if isinstance(p := first.feed(m), SensorPacket))
+    ax, ay, az = (int(v) for v in pkt.accel_counts)
+    err_pitch = 10.0 - math.degrees(math.atan2(-ax, az))  # the trunk leans 10 deg at start
+    err_roll = 0.0 - math.degrees(math.atan2(ay, math.hypot(ax, az)))
+    assert max(abs(err_pitch), abs(err_roll)) < 3  # it is one noisy sample, no more
     off = _offsets_deg(profile, sent)
-    want = {"R_AFE": pitch_deg, "L_AFE": pitch_deg, "R_AAA": roll_deg, "L_AAA": roll_deg,
-            "R_LAA": -roll_deg, "L_LAA": -roll_deg}  # fmt: skip
+    p, r = pitch_deg + err_pitch, roll_deg + err_roll
+    want = {"R_AFE": p, "L_AFE": p, "R_AAA": r, "L_AAA": r, "R_LAA": -r, "L_LAA": -r}
+    assert set(off) == ({"R_AAA", "L_AAA", "R_LAA", "L_LAA"} | (
+        {"R_AFE", "L_AFE"} if profile == "fd" else set()))  # fmt: skip
     for s, v in off.items():
-        assert v == pytest.approx(want[s], abs=0.8), (s, off)
+        assert v == pytest.approx(want[s], abs=0.25), (s, off, want)
     held, counters, _ = c_replay(frames, profile, "--no-feedback")
     rx = canlink.load_contract(profile).robot_rx()
     cmds = [p.q_counts.tolist() for m in held if (p := rx.feed(m)) is not None]
-    first = canlink.load_contract(profile).controller_rx()
-    pkt = next(p for m in frames if isinstance(p := first.feed(m), SensorPacket))
     assert len(cmds) == n and all(q == pkt.q_counts.tolist() for q in cmds)
 
 

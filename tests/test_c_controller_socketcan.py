@@ -231,7 +231,8 @@ def test_garbage_wrong_crc_and_stale_counters_are_rejected_counted_and_never_use
     db = cantools.database.load_file(str(BUILD / "hoap3_fd.dbc"))
     box: dict = {}
     injected: list[tuple[int, bytes]] = []
-    with _Candump(tmp_path / "bad.candump") as dump:
+    # roomy socket buffers: candump in the slow guest must not drop a frame of the capture
+    with _roomy_socket_buffers(), _Candump(tmp_path / "bad.candump") as dump:
         ctl = _Ctl(ctl_bin)
         th = threading.Thread(target=lambda: box.update(emu=_emulate(BAD_S, "--ramp", RAMP)))
         th.start()
@@ -276,7 +277,8 @@ def test_garbage_wrong_crc_and_stale_counters_are_rejected_counted_and_never_use
     for m in frames:
         crx.feed(m)
     ref = crx.stats.totals()
-    assert {k: ref[k] for k in want} == want and ref["stale"] == ref["incomplete"] == 0
+    assert {k: ref[k] for k in want} == want, ref
+    assert ref["stale"] == ref["incomplete"] == ref["lost"] == 0, ref
     assert out["cycles"] == int(BAD_S * 1000) and out["late"] == 0
     # nothing commanded from them: the commands are those of the capture without them
     bad = set(injected)
@@ -297,7 +299,7 @@ def test_classic_profile_and_a_restarted_controller_rejoins_the_running_robot(ct
     c = canlink.load_contract("classic")
     n = int(2.0 / c.cycle_s)
     box: dict = {}
-    with _Candump(tmp_path / "classic.candump") as dump:
+    with _roomy_socket_buffers(), _Candump(tmp_path / "classic.candump") as dump:
         first = _Ctl(ctl_bin, "--profile", "classic")
         th = threading.Thread(target=lambda: box.update(emu=_emulate(2.0, "--profile", "classic")))
         th.start()
