@@ -424,6 +424,40 @@ def test_bad_arguments_are_one_line_errors_exit_2(built, args, needle):
     assert "Traceback" not in res.stderr
 
 
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--dbc", "{bad}", "--bus", "virtual:x"], "cannot read it"),
+        (["--dbc", "{other}", "--bus", "virtual:x"], "not a HOAP-3 HIL DBC"),
+        (["--dbc", "{missing}", "--bus", "virtual:x"], "cannot read it"),
+        (["--dbc", "{fd}", "--bus", "vcan0"], "accepted INTERFACE:CHANNEL"),
+        (["--dbc", "{fd}", "--bus", "udp_multicast:ff11::1@abc"], "port 'abc'; accepted 1..65535"),
+        (["--dbc", "{fd}", "--bus", "udp_multicast:ff02::1@18830"], "interface-local IPv6"),
+        (["--dbc", "{fd}", "--bus", "udp_multicast:239.1.1.1@18830"], "interface-local IPv6"),
+        (["--dbc", "{fd}", "--bus", "nosuchinterface:x"], "nosuchinterface"),
+    ],
+)
+def test_python_controller_bad_arguments_are_one_line_errors(built, tmp_path, args, needle):
+    """The Python twin refuses bad input in one line (exit 2), and never opens a multicast
+    group that is not interface-local."""
+    import sys
+
+    from test_c_controller_util import PYCTL
+
+    (tmp_path / "bad.dbc").write_text("garbage\n")
+    (tmp_path / "other.dbc").write_text(
+        'VERSION ""\nNS_ :\nBS_:\nBU_: A\nBO_ 1 X: 8 A\n SG_ s : 0|8@1+ (1,0) [0|255] "" A\n'
+    )
+    paths = {"bad": tmp_path / "bad.dbc", "other": tmp_path / "other.dbc",
+             "missing": tmp_path / "none.dbc", "fd": BUILD / "hoap3_fd.dbc"}  # fmt: skip
+    argv = [a.format(**paths) for a in args]
+    res = subprocess.run([sys.executable, str(PYCTL), *argv], capture_output=True, text=True,
+                         timeout=60)  # fmt: skip
+    assert res.returncode == 2 and res.stdout == "", res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hoap3_ctl.py: ") and needle in lines[0]
+
+
 def _kernel_has_socketcan() -> bool:
     try:
         socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()

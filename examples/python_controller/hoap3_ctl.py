@@ -489,8 +489,14 @@ def open_bus(spec: str, fd: bool) -> can.BusABC:
         raise ValueError(f"--bus {spec!r}: accepted INTERFACE:CHANNEL, e.g. socketcan:vcan0 or "
                          "udp_multicast:ff11::4242@43113")  # fmt: skip
     kw: dict = {}
+    if interface == "udp_multicast" and not channel.lower().startswith("ff11:"):
+        # interface-local IPv6 groups only: nothing leaves the host, no other host hears it
+        raise ValueError(f"--bus {spec!r}: accepted udp_multicast groups are interface-local "
+                         "IPv6 ones (ff11::...), e.g. udp_multicast:ff11::4242@43113")  # fmt: skip
     if interface == "udp_multicast" and "@" in channel:
         channel, port = channel.rsplit("@", 1)
+        if not (port.isdigit() and 0 < int(port) < 65536):
+            raise ValueError(f"--bus {spec!r}: port {port!r}; accepted 1..65535")
         kw["port"] = int(port)
     return can.Bus(interface=interface, channel=channel, fd=fd, **kw)
 
@@ -528,8 +534,13 @@ def main(argv: list[str] | None = None) -> int:
         gains.kp_pitch = gains.kp_roll = 0.0
     try:
         profile = Profile(a.dbc)
-    except (OSError, cantools.database.UnsupportedDatabaseFormatError) as exc:
-        print(f"hoap3_ctl.py: --dbc {a.dbc}: {exc}", file=sys.stderr)
+    except (OSError, UnicodeError, cantools.database.UnsupportedDatabaseFormatError) as exc:
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        print(f"hoap3_ctl.py: --dbc {a.dbc}: cannot read it ({first})", file=sys.stderr)
+        return 2
+    except (KeyError, IndexError, ValueError):
+        print(f"hoap3_ctl.py: --dbc {a.dbc}: not a HOAP-3 HIL DBC (no joint, gyro or "
+              "accelerometer signals; `hil dbc -o FILE` writes one)", file=sys.stderr)  # fmt: skip
         return 2
     try:
         bus = open_bus(a.bus, profile.is_fd)

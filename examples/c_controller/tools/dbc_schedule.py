@@ -65,16 +65,35 @@ def header(dbc: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+USAGE = """usage: python tools/dbc_schedule.py FILE.dbc > FILE_schedule.h
+
+Write the schedule of a HOAP-3 HIL DBC (bus cycle, each message's sender, period in cycles,
+phase and group) as C macros named after the file's stem, for the C controller's build.
+
+example:
+  hil dbc -o build/hoap3_fd.dbc && python tools/dbc_schedule.py build/hoap3_fd.dbc
+"""
+
+
 def main(argv: list[str]) -> int:
+    if argv in (["-h"], ["--help"]):
+        print(USAGE, end="")
+        return 0
     if len(argv) != 1:
-        print("usage: python tools/dbc_schedule.py FILE.dbc > FILE_schedule.h", file=sys.stderr)
+        print(USAGE, end="", file=sys.stderr)
         return 2
     path = Path(argv[0])
     if not path.is_file():
         print(f"dbc_schedule: {path}: no such file; give the DBC `hil dbc -o` wrote",
               file=sys.stderr)  # fmt: skip
         return 2
-    sys.stdout.write(header(path))
+    try:
+        text = header(path)
+    except (cantools.database.UnsupportedDatabaseFormatError, OSError, UnicodeError) as exc:
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        print(f"dbc_schedule: {path}: not a DBC cantools reads ({first})", file=sys.stderr)
+        return 2
+    sys.stdout.write(text)
     return 0
 
 
