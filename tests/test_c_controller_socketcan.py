@@ -25,7 +25,6 @@ from test_c_controller_util import (
     c_replay,
     make,
     no_compiler_reason,
-    read_candump,
 )
 from test_socketcan import (
     _Candump,
@@ -207,6 +206,18 @@ def test_hil_record_of_the_bus_opens_in_hil_analyze_with_the_controllers_command
 # --- bad input while it runs ---------------------------------------------------------------
 
 
+def _latest(bus: can.BusABC) -> can.Message:
+    """The newest frame queued on `bus` (drains the queue; waits if it is empty)."""
+    last = None
+    while (m := bus.recv(0.0)) is not None:
+        last = m
+    return last if last is not None else bus.recv(10.0)
+
+
+def _crc_ok(data: bytes) -> bool:
+    return cantools.autosar.compute_profile5_crc(data, 0x210) == data[0] | (data[1] << 8)
+
+
 def _gyro_frame(db, cnt: int, cycle: int, good_crc: bool) -> bytes:
     """IMU_GYRO of `cycle` at the sensor's full range (100 deg/s on every axis: a command
     computed from it would differ)."""
@@ -236,33 +247,42 @@ def test_garbage_wrong_crc_and_stale_counters_are_rejected_counted_and_never_use
         ctl = _Ctl(ctl_bin)
         th = threading.Thread(target=lambda: box.update(emu=_emulate(BAD_S, "--ramp", RAMP)))
         th.start()
+        # the IMU_GYRO frames on vcan0, on a socket of this process (python-can)
+        watch = can.Bus(interface="socketcan", channel="vcan0", fd=True,
+                        can_filters=[{"can_id": 0x210, "can_mask": 0x7FF}])  # fmt: skip
         try:
             _wait_frames(2000)  # about 300 cycles in
             for _ in range(N_BAD):
-                # the IMU_GYRO on the bus now (can-utils): the stale one is one behind it
-                got = subprocess.run(
-                    ["candump", "-L", "-n", "1", "vcan0,210:7FF"],
-                    capture_output=True,
-                    text=True,
-                    timeout=60,
-                    check=True,
-                )
-                last = read_candump(got.stdout)[0]  # fmt: skip
+                last = _latest(watch)  # the stale one is one behind it, sent right away
                 cnt, cycle = last.data[2], int.from_bytes(last.data[3:7], "little")
                 stale = _gyro_frame(db, (cnt - 1) & 0xFF, cycle, good_crc=True)
                 bad_crc = _gyro_frame(db, (cnt + 1) & 0xFF, cycle + 1, good_crc=False)
-                for ident, data, fd in ((0x5A5, b"\xde\xad\xbe\xef", False),
-                                        (0x200, bytes(range(32)), True),
-                                        (0x210, stale, True), (0x210, bad_crc, True)):  # fmt: skip
+                for ident, data, fd in ((0x210, stale, True), (0x210, bad_crc, True),
+                                        (0x5A5, b"\xde\xad\xbe\xef", False),
+                                        (0x200, bytes(range(32)), True)):  # fmt: skip
                     sep = "##1" if fd else "#"
                     subprocess.run(["cansend", "vcan0", f"{ident:03X}{sep}{data.hex()}"],
                                    check=True, timeout=30)  # fmt: skip
                     injected.append((ident, data))
             running = th.is_alive()
         finally:
+            watch.shutdown()
             th.join(600)
         rc, out, err = ctl.result()
     assert running, "the run ended before the injection"
+    frames = dump.frames()
+    # the precondition: each stale frame was behind the last genuine IMU_GYRO before it on the
+    # bus, by less than 128 (an 8-bit counter further behind looks ahead: Profile 5's design)
+    bad = set(injected)
+    genuine_cnt = None
+    for m in frames:
+        if m.arbitration_id != 0x210:
+            continue
+        if (0x210, bytes(m.data)) not in bad:
+            genuine_cnt = m.data[2]
+        elif _crc_ok(bytes(m.data)):
+            behind = (genuine_cnt - m.data[2]) & 0xFF
+            assert 1 <= behind < 128, f"the injection lagged the bus by {behind} frames"
     emu = box["emu"]
     diag = {k: emu[k] for k in ("fell", "fell_at_s", "commands_timed_out", "commands_late",
                                 "frames_rejected_by_reason", "commands_accepted")}  # fmt: skip
@@ -272,7 +292,6 @@ def test_garbage_wrong_crc_and_stale_counters_are_rejected_counted_and_never_use
     want = {"unknown_id": N_BAD, "bad_length": N_BAD, "corrupted": N_BAD, "repeated": 0,
             "reordered": N_BAD}  # fmt: skip
     assert out["rejected"] == want and out["frames_rejected"] == 4 * N_BAD
-    frames = dump.frames()
     crx = canlink.load_contract("fd").controller_rx()
     for m in frames:
         crx.feed(m)
@@ -281,7 +300,6 @@ def test_garbage_wrong_crc_and_stale_counters_are_rejected_counted_and_never_use
     assert ref["stale"] == ref["incomplete"] == ref["lost"] == 0, ref
     assert out["cycles"] == int(BAD_S * 1000) and out["late"] == 0
     # nothing commanded from them: the commands are those of the capture without them
-    bad = set(injected)
     clean = [m for m in frames if (m.arbitration_id, bytes(m.data)) not in bad]
     assert len(frames) - len(clean) == 4 * N_BAD
     sent, counters, _ = c_replay(clean, "fd")
