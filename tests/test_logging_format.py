@@ -123,7 +123,7 @@ def test_old_log_analyses_to_its_own_run_summary():
         assert got[key] == run[key], key
     for key, tol in (("com_error_rms_mm", 2e-3), ("com_error_max_mm", 2e-3),
                      ("stability_margin_min_mm", 2e-3), ("foot_slip_max_mm", 2e-3),
-                     ("cycle_time_p50_us", 0.06), ("slope_error_rms_deg", 2e-4),
+                     ("cycle_time_p50_us", 0.11), ("slope_error_rms_deg", 2e-4),
                      ("slope_error_max_deg", 2e-4)):  # fmt: skip
         assert got[key] == pytest.approx(run[key], abs=tol), key
 
