@@ -25,7 +25,7 @@ from hil.errors import UserError
 from hil.session.external import controller_argv
 
 ROOT = Path(__file__).resolve().parents[1]
-PY_CONTROLLER = ROOT / "examples" / "python_controller" / "hoap3_py_controller.py"
+PY_CONTROLLER = ROOT / "examples" / "python_controller" / "hoap3_ctl.py"
 GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
 RAMP = "sine:roll_amp=0,pitch_amp=12,period=20,ramp_in=2"
 
@@ -157,7 +157,7 @@ def test_a_third_party_python_controller_is_soaked_through_its_command(tmp_path)
     assert kill["ok"] and kill["detected"] and 0.06 <= kill["servo_hold_s"] <= 0.15, kill
     assert rep["kills"][0]["restart_t_s"] == pytest.approx(5.1)
     last = json.loads(rep["controller_output"][-1])  # the second run's own counters
-    assert 3000 < last["cycles"] < 4500  # it ran from 5.1 s to the end
+    assert 3000 < last["cycles"] < 4500, last  # it ran from 5.1 s to the end
 
 
 def test_a_program_that_does_not_exist_is_a_one_line_error():

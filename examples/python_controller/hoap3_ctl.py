@@ -528,7 +528,13 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"{help_} (default {getattr(g0, name)})")  # fmt: skip
     ap.add_argument("--idle-timeout", type=float, default=2.0, metavar="S",
                     help="exit when the robot has been quiet this long (default 2 s)")  # fmt: skip
+    ap.add_argument("--compute-us", type=float, default=0.0, metavar="US",
+                    help="answer no sooner than US after the SYNC arrived: a slower controller "
+                    "(what real time does to it: docs/protocol.md, 'Latency budget')")  # fmt: skip
     a = ap.parse_args(argv)
+    if not 0.0 <= a.compute_us <= 1e6:
+        print(f"hoap3_ctl.py: --compute-us {a.compute_us:g}: accepted 0..1e6", file=sys.stderr)
+        return 2
     gains = Gains(a.kp_pitch, a.kp_roll, a.tau_s, a.slope_tau_s)
     if a.no_feedback:
         gains.kp_pitch = gains.kp_roll = 0.0
@@ -551,6 +557,8 @@ def main(argv: list[str] | None = None) -> int:
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append("SIGTERM"))
     end, last_robot = "robot quiet", None
+    sync_ids = {i for i, m in profile.msgs.items() if m.group == "sync"}
+    spin_s, t_sync = a.compute_us * 1e-6, 0.0
     try:
         while not stop:
             msg = bus.recv(timeout=0.1)
@@ -559,9 +567,14 @@ def main(argv: list[str] | None = None) -> int:
                 if last_robot is not None and now - last_robot > a.idle_timeout:
                     break
                 continue
+            if msg.arbitration_id in sync_ids:
+                t_sync = time.perf_counter()
             robot, out = ctl.feed(msg)
             if robot:
                 last_robot = now
+            if out and spin_s:
+                while time.perf_counter() - t_sync < spin_s:
+                    pass
             for m in out:
                 bus.send(m)
     except KeyboardInterrupt:
