@@ -27,6 +27,8 @@ Spec (TOML), every key optional except a non-empty matrix:
     seeds = [0, 1, 2]
     faults = ["none", "default"]   # plan names or TOML paths (relative to the spec file)
     controllers = ["sesc-kf"]
+    controller_cmd = "./my_ctrl --bus {bus}"   # instead of controllers: soak your program
+                               # (hil soak --controller-cmd; on Dask, a path on the worker)
     secoc_key = "00..ff"       # optional, every run
     workers = 2                # local parallel runs
     port_base = 32000          # run i uses port_base + i
@@ -96,6 +98,7 @@ _KEYS = {
     "seeds",
     "faults",
     "controllers",
+    "controller_cmd",
     "secoc_key",
     "workers",
     "port_base",
@@ -146,6 +149,7 @@ class Campaign:
     seeds: list[int] = field(default_factory=lambda: [0])
     faults: list[str] = field(default_factory=lambda: ["default"])
     controllers: list[str] = field(default_factory=lambda: ["sesc-kf"])
+    controller_cmd: str | None = None
     secoc_key: str | None = None
     workers: int = 2
     port_base: int = 32000
@@ -187,9 +191,22 @@ def parse_campaign(text: str, source: str = "campaign", base_dir: str = ".") -> 
         raise CampaignError(str(exc)) from None
     c.ramps = _list(source, d, "ramps", str, c.ramps)
     c.seeds = _list(source, d, "seeds", int, c.seeds)
+    cmd = d.get("controller_cmd")
+    if cmd is not None:
+        if "controllers" in d:
+            raise CampaignError(f"{source}: give controllers or controller_cmd, not both")
+        if not isinstance(cmd, str) or not cmd.strip():
+            raise CampaignError(f"{source}: controller_cmd must be a command line (a string)")
+        from hil.session.external import controller_argv
+
+        try:
+            controller_argv(cmd, "udp_multicast:ff11::1@1", "fd")  # its placeholders
+        except UserError as exc:
+            raise CampaignError(f"{source}: controller_cmd: {exc}") from None
+        c.controller_cmd, c.controllers = cmd, ["external"]
     c.controllers = _list(source, d, "controllers", str, c.controllers)
     for ctl in c.controllers:
-        if ctl not in VARIANTS:
+        if ctl not in VARIANTS and not (cmd is not None and ctl == "external"):
             raise CampaignError(f"{source}: controller {ctl!r}; accepted are {', '.join(VARIANTS)}")
     plans = []
     for f in _list(source, d, "faults", str, c.faults):
@@ -243,7 +260,11 @@ def load_campaign(path: str) -> Campaign:
 def cell_args(c: Campaign, r: RunSpec) -> list[str]:
     """The `hil soak` arguments of one run of the matrix (run_cells adds bus and outputs)."""
     args = ["--duration", str(c.duration_s), "--ramp", r.ramp, "--seed", str(r.seed)]
-    args += ["--faults", r.faults, "--controller", r.controller]
+    args += ["--faults", r.faults]
+    if c.controller_cmd is not None:
+        args += ["--controller-cmd", c.controller_cmd]
+    else:
+        args += ["--controller", r.controller]
     if c.secoc_key:
         args += ["--secoc-key", c.secoc_key]
     return args

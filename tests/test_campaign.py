@@ -140,6 +140,9 @@ def test_fault_plan_paths_are_relative_to_the_spec(tmp_path):
         ('secoc_key = "zz"', "secoc_key"),
         ("seeds = [", "TOML"),
         ('ramps = ["nonsense:"]', "ramp"),
+        ('controller_cmd = "ctl {nope}"', "unknown placeholder"),
+        ('controller_cmd = ""', "controller_cmd"),
+        ('controller_cmd = "ctl {bus}"\ncontrollers = ["sesc-kf"]', "not both"),
     ],
 )
 def test_bad_specs_are_refused_with_one_line(text, what):
@@ -285,3 +288,12 @@ def test_a_local_campaign_interrupted_keeps_its_finished_rows(tmp_path):
         assert f"run {int(g['run']) + 1}/2 " in stdout
     assert not (out / "run0001.json").exists()
     assert not [q for q in out.iterdir() if q.name.startswith(".hil-")]  # scratch removed
+
+
+def test_a_controller_program_is_the_controller_of_every_run():
+    c = parse_campaign('controller_cmd = "my_ctl --bus {bus}"\nseeds = [0, 1]\n', "spec.toml")
+    runs = c.runs()
+    assert [r.controller for r in runs] == ["external", "external"]
+    args = cell_args(c, runs[0])
+    assert args[args.index("--controller-cmd") + 1] == "my_ctl --bus {bus}"
+    assert "--controller" not in args
