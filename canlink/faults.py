@@ -201,6 +201,8 @@ class FaultyBus(can.BusABC):
         self._seq = 0
         self._windows = sorted(c.windows, key=lambda w: w.start_s)
         self._open: set[int] = set()
+        self._next = 0  # the first window not yet reached by the clock
+        self._last_t = -math.inf
         self._dropping: set[int] = set()
         self.channel_info = f"FaultyBus({getattr(inner, 'channel_info', type(inner).__name__)})"
         super().__init__(channel=getattr(inner, "channel", None))
@@ -338,31 +340,44 @@ class FaultyBus(can.BusABC):
             self._emit(heapq.heappop(self._delayed)[2])
 
     def _active(self, t_s: float) -> tuple[bool, int]:
+        """(silence, babble rate) at clock time ``t_s``; notes the drop IDs and reports each
+        window's opening and closing. O(open windows) per frame: the clock only moves on, so
+        windows are taken in start order (a clock that went back scans them all again)."""
+        ws = self._windows
+        if t_s < self._last_t:  # not monotonic: start over (events are not repeated)
+            self._next = 0
+        self._last_t = t_s
+        while self._next < len(ws) and ws[self._next].start_s <= t_s:
+            i = self._next
+            self._next += 1
+            if t_s < ws[i].end_s and i not in self._open:
+                self._open.add(i)
+                self._window_event(ws[i], "open", t_s)
         silence, babble = False, 0
-        self._dropping = set()
-        for i, w in enumerate(self._windows):
-            inside = w.start_s <= t_s < w.end_s
-            if inside != (i in self._open):
-                (self._open.add if inside else self._open.discard)(i)
-                if self.on_event is not None:
-                    self.on_event(
-                        "window",
-                        {
-                            "window": w.kind,
-                            "state": "open" if inside else "closed",
-                            "start_s": w.start_s,
-                            "end_s": w.end_s,
-                            "t_s": t_s,
-                        },
-                    )
-            if inside:
-                if w.kind == "silence":
+        if self._open:
+            self._dropping = set()
+            for i in sorted(self._open):
+                w = ws[i]
+                if t_s >= w.end_s:
+                    self._open.discard(i)
+                    self._window_event(w, "closed", t_s)
+                elif w.kind == "silence":
                     silence = True
                 elif w.kind == "drop":
                     self._dropping.update(w.ids)
                 else:
                     babble += w.rate
+            if not self._open:
+                self._dropping = set()
         return silence, babble
+
+    def _window_event(self, w: FaultWindow, state: str, t_s: float) -> None:
+        if self.on_event is not None:
+            self.on_event(
+                "window",
+                {"window": w.kind, "state": state, "start_s": w.start_s, "end_s": w.end_s,
+                 "t_s": t_s},
+            )  # fmt: skip
 
 
 class _Sink(can.BusABC):

@@ -75,6 +75,10 @@ COUNTERS = (
 )
 """Slots of the shared per-node counter array."""
 SLOT = {n: i for i, n in enumerate(COUNTERS)}
+#: Cycles between two copies of a node's receiver counts to the shared array (and at each
+#: kill gate and at the end): a killed controller loses at most this many cycles of counts,
+#: which the reconciliation's upper bounds allow.
+PUBLISH_EVERY = 10
 GATE_OPEN, GATE_KILL, GATE_RESTART = 0, 1, 2
 """Controller-kill gate states: the robot sets KILL/RESTART (in lockstep it waits until the
 parent reopens; in real time it goes on: its clock is the wall's)."""
@@ -515,13 +519,18 @@ class NodeInjection:
                     gates[k0] = GATE_KILL
                     gates[max(k0 + 1, int(round(e.end_s / cyc)) - 1)] = GATE_RESTART
 
+        calls = [0]
+
         def hook(*args) -> None:
             if prev is not None:
                 prev(*args)
             if targets is not None and len(args) == 5:
                 targets.append(np.asarray(args[3], dtype=np.float32))
-            self.publish_rx(rx, stats.cycles)
-            if gates and args[0] in gates:
+            calls[0] += 1
+            at_gate = bool(gates) and args[0] in gates
+            if at_gate or calls[0] % PUBLISH_EVERY == 0:
+                self.publish_rx(rx, stats.cycles)
+            if at_gate:
                 self._wait_gate(gates[args[0]])
                 if gates[args[0]] == GATE_RESTART and self.on_restart is not None:
                     self.on_restart()

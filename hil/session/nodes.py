@@ -211,6 +211,7 @@ def controller_main(cfg: dict, out_dir: str, cell, ready, rec=None, inject=None,
         node.trace.close()
         node.close()
         if inj is not None:  # faults
+            inj.publish_rx(node.rx, node.stats.cycles)  # the last cycles' counts too
             inj.save(os.path.join(out_dir, "faults_controller.json"))
             inj.close(own_inner=True)
         if tel is not None:
