@@ -104,7 +104,7 @@ class Session:
         self._events: dict[int, tuple] = {}
         #: per node: (simulated s, RSS bytes, CPU s) after the warm-up, and the last sample
         self.rss: dict[str, dict[str, tuple[float, int, float] | None]] = {
-            n: {"start": None, "end": None} for n in ("robot", "controller")
+            n: {"start": None, "end": None} for n in ("robot", "controller", "recorder")
         }
 
     # -- recording ------------------------------------------------------------------------
@@ -287,7 +287,8 @@ class Session:
         return stop
 
     def _sample_rss(self, sim_s: float) -> None:
-        for name, p in (("robot", self.emu), ("controller", self.ctrl)):
+        rec = None if self.recorder is None else self.recorder.proc
+        for name, p in (("robot", self.emu), ("controller", self.ctrl), ("recorder", rec)):
             if p is None or not p.is_alive():
                 continue
             b, c = rss_bytes(p.pid), cpu_s(p.pid)
