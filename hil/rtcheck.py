@@ -144,6 +144,19 @@ def verdict(period_us: float, timer: dict, run: dict) -> dict:
     }
 
 
+def speed_probe(repeat: int = 3) -> float:
+    """Milliseconds a loop of 1e6 Python additions takes here (median of ``repeat``): the
+    VM's speed of the moment, to pair with every absolute figure (this one doubles when the
+    host gives the VM half its speed)."""
+    times = []
+    for _ in range(repeat):
+        t0, s = time.perf_counter(), 0
+        for i in range(1_000_000):
+            s += i
+        times.append(time.perf_counter() - t0)
+    return round(float(np.median(times)) * 1e3, 1)
+
+
 def rt_check(seconds: float = 3.0, profile: str = "fd", bus: str | None = None) -> dict:
     """Timer probe, then a short real-time run; the verdict (see the module doc)."""
     import canlink
@@ -151,6 +164,7 @@ def rt_check(seconds: float = 3.0, profile: str = "fd", bus: str | None = None) 
 
     contract = canlink.load_contract(profile)
     period_us = contract.cycle_s * 1e6
+    speed = speed_probe()
     timer = timer_jitter(min(seconds, 1.0), contract.cycle_s)
     if bus is None:
         port = 20000 + (os.getpid() * 11 + 7) % 20000
@@ -182,6 +196,7 @@ def rt_check(seconds: float = 3.0, profile: str = "fd", bus: str | None = None) 
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip()
         + f", {os.cpu_count()} CPUs",
         "load_avg_1min": round(os.getloadavg()[0], 2),
+        "python_loop_ms": speed,
         "profile": profile,
         "timer": timer,
         "loop": loop,

@@ -444,12 +444,23 @@ class EmulatorNode:
     def _observe(self, cycle: int):
         """Sample the sensors of the state the world is in (cycle ``cycle``), snapshot its
         truth, hand it to the oracle and begin its trace row; (readings, frames, truth)."""
+        readings, frames = self._sense(cycle)
+        return readings, frames, self._snapshot(cycle)
+
+    def _sense(self, cycle: int):
+        """The sensors of the state the world is in and the frames of cycle ``cycle``: all the
+        next tick needs (the robot's work ends here)."""
         readings = self.world.sense()
+        return readings, self._frames(cycle, readings)
+
+    def _snapshot(self, cycle: int):
+        """The truth of the same state, to the oracle and the trace: after the frames are
+        ready, in the time left before the tick (the controller needs it only after SYNC)."""
         truth = self.world.truth()
         if self.on_truth is not None:  # the oracle reads it when it handles this cycle
             self.on_truth(cycle, truth)
         self.trace.begin(cycle, truth)
-        return readings, self._frames(cycle, readings), truth
+        return truth
 
     # -- main loop ------------------------------------------------------------------------
     def stop(self) -> None:
@@ -540,10 +551,12 @@ class EmulatorNode:
                 world.step()
             stats.cycles = k + 1
             if k + 1 < n_cycles:
-                readings, frames, truth = self._observe(k + 1)
-            work = clock() - sync_wall  # the robot's work of this cycle
+                readings, frames = self._sense(k + 1)
+            work = clock() - sync_wall  # the robot's work of this cycle: the next tick is ready
             add_busy(work)
             busy_ring[k & 1] = (k, work)
+            if k + 1 < n_cycles:
+                truth = self._snapshot(k + 1)
             if k == TIMING_AFTER_CYCLES and self.on_timing is not None:
                 self.on_timing(self.timing())
             if progress is not None:

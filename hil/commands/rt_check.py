@@ -53,7 +53,8 @@ def print_report(rep: dict, file=sys.stdout) -> None:
     if rep.get("why"):
         head += ": " + "; ".join(rep["why"])
     print(head, file=file)
-    print(f"  machine     : {rep['machine']}, load {rep['load_avg_1min']}", file=file)
+    print(f"  machine     : {rep['machine']}, load {rep['load_avg_1min']}; speed: 1e6 Python "
+          f"additions in {rep['python_loop_ms']:.0f} ms", file=file)  # fmt: skip
     print(f"  scheduling  : {t['scheduling']}", file=file)
     print(f"  {'part':<20} {'measured':>10} {'target':>10} {'limit':>10} {'headroom':>10}  status",
           file=file)  # fmt: skip
