@@ -263,21 +263,60 @@ def imu_in_ramp(R_foot_imu, p_foot_chest, R_ramp_foot, imu_offset, pivot, R_out,
     p_out[:] = R_ramp_foot @ (p_foot_chest + R_foot_imu @ imu_offset - pivot)
 
 
+# Parameter vector of smooth_slope (CoreConfig values).
+S_SLOPE_TAU, S_FF_TAU, S_RATE_MAX, S_LEAD_TAU, S_SLEW = range(5)
+S_ROCK_RATE, S_ROCK_HOLD, S_ROCK_TAU, S_ROCK_NIS = range(5, 9)
+N_SMOOTH = 9
+# Detector state of smooth_slope: reference rate (2), rocking time left (s), started.
+D_REF, D_LEFT, D_STARTED, N_DET = 0, 2, 3, 4
+
+
 @njit(cache=True)
-def smooth_slope(raw, rates, slope_f, rate_f, prm, A0, A0_rate):
-    """The slope the law uses (core.py documents why): slope_f += a (raw - slope_f), rate_f +=
-    b (clip(rates) - rate_f), used = slope_f + tau rate_f; A0 = Rx Ry of used, A0_rate its
-    derivative at rate_f. prm = (a, b, rate clip, tau, rate step clip). Each cycle's change of
-    rate_f is clipped to prm[4] (a slew limit: the ramp's angular acceleration is bounded, a
-    gyro spike is not). Returns used roll, pitch (rad)."""
-    lim, slew = prm[2], prm[4]
+def smooth_slope(raw, rates, slope_f, rate_f, det, prm, dt, nis, A0, A0_rate):
+    """The slope the law uses (core.py documents why) over an elapsed ``dt`` (s).
+
+    slope_f += a (raw - slope_f), a = dt / (slope_tau + dt); the feed-forward rate rate_f +=
+    b (clip(rates) - rate_f), b = dt / (ff_tau + dt), its change clipped to slew * dt (a slew
+    limit: the ramp's angular acceleration is bounded, a gyro spike is not); used = slope_f +
+    lead_tau rate_f; A0 = Rx Ry of used, A0_rate its derivative at rate_f.
+
+    Rocking detector: the robot rocking on its soles turns the estimated slope rate (the gyro
+    minus the joints' rotation) into an oscillation no ramp makes, and the accelerometer
+    disagrees with it. det[D_REF] follows the clipped rates with a first-order filter
+    (prm[S_ROCK_TAU]); a cycle whose rate leaves it by more than prm[S_ROCK_RATE] (rad/s)
+    while the estimator's last window NIS ``nis`` exceeds prm[S_ROCK_NIS] (inf: its samples
+    failed the norm gate; nan: no evidence) starts (or extends) a rocking window of
+    prm[S_ROCK_HOLD] seconds, during which rate_f is held: the feed-forward keeps the ramp's
+    rate from before the rocking instead of feeding the rocking back. A fast ramp moves the
+    rate as much, but the accelerometer agrees (its lever-arm accelerations are modelled).
+    Returns (used roll, used pitch, rocking)."""
+    lim = prm[S_RATE_MAX]
+    a = dt / (prm[S_SLOPE_TAU] + dt) if prm[S_SLOPE_TAU] > 0.0 else 1.0
+    b = dt / (prm[S_FF_TAU] + dt) if prm[S_FF_TAU] > 0.0 else 1.0
+    c = dt / (prm[S_ROCK_TAU] + dt) if prm[S_ROCK_TAU] > 0.0 else 1.0
+    slew = prm[S_SLEW] * dt
+    if det[D_STARTED] == 0.0:
+        det[D_REF] = min(max(rates[0], -lim), lim)
+        det[D_REF + 1] = min(max(rates[1], -lim), lim)
+        det[D_STARTED] = 1.0
+    off = 0.0
     for i in range(2):
-        slope_f[i] += prm[0] * (raw[i] - slope_f[i])
         r = min(max(rates[i], -lim), lim)
-        d = prm[1] * (r - rate_f[i])
-        rate_f[i] += min(max(d, -slew), slew)
-    roll = slope_f[0] + prm[3] * rate_f[0]
-    pitch = slope_f[1] + prm[3] * rate_f[1]
+        off = max(off, abs(r - det[D_REF + i]))
+        det[D_REF + i] += c * (r - det[D_REF + i])
+    if prm[S_ROCK_RATE] > 0.0 and off > prm[S_ROCK_RATE] and nis > prm[S_ROCK_NIS]:
+        det[D_LEFT] = prm[S_ROCK_HOLD]
+    else:
+        det[D_LEFT] = max(det[D_LEFT] - dt, 0.0)
+    rocking = det[D_LEFT] > 0.0
+    for i in range(2):
+        slope_f[i] += a * (raw[i] - slope_f[i])
+        if not rocking:
+            r = min(max(rates[i], -lim), lim)
+            d = b * (r - rate_f[i])
+            rate_f[i] += min(max(d, -slew), slew)
+    roll = slope_f[0] + prm[S_LEAD_TAU] * rate_f[0]
+    pitch = slope_f[1] + prm[S_LEAD_TAU] * rate_f[1]
     cr, sr = np.cos(roll), np.sin(roll)
     cp, sp = np.cos(pitch), np.sin(pitch)
     # A0 = Rx(roll) Ry(pitch)
@@ -293,4 +332,4 @@ def smooth_slope(raw, rates, slope_f, rate_f, prm, A0, A0_rate):
     A0_rate[2, 0] = wr * sr * sp - wp * cr * cp
     A0_rate[2, 1] = wr * cr
     A0_rate[2, 2] = -wr * sr * cp - wp * cr * sp
-    return roll, pitch
+    return roll, pitch, rocking

@@ -74,6 +74,19 @@ class CoreConfig:
     #: Slew limit (rad/s^2) of that filtered rate: ramps accelerate slowly (the default one at
     #: 0.1 rad/s^2 peak), a spiking or stuck gyro does not.
     ff_rate_slew_radps2: float = 1.0
+    #: Rocking detector (controller/_kernels.smooth_slope, docs/estimator.md "Rocking"): an
+    #: estimated slope rate further than this (rad/s) from its own low-pass (``rock_tau_s``)
+    #: while the accelerometer disagrees with the estimate (the estimator's window NIS above
+    #: ``rock_accel_nis``) is the robot rocking on its soles, not the ramp; the feed-forward
+    #: rate is then held for ``rock_hold_s`` after the last such cycle. 0: off.
+    rock_rate_radps: float = float(np.radians(4.0))
+    rock_hold_s: float = 0.4
+    rock_tau_s: float = 0.15
+    #: chi-square (2 dof) at 1 - 1e-9: the accelerometer far outside its noise.
+    rock_accel_nis: float = 41.4
+    #: Longest sensor gap (s) the estimator integrates over (the elapsed time from the cycle
+    #: numbers); a longer one is integrated as this long.
+    max_gap_s: float = 1.0
     #: A first sensor cycle at or after this one means the controller joins a running robot
     #: (a restart): it starts from the measured posture and seeds the estimator with the slope
     #: that posture balances (see ``posture_slope``), instead of one accelerometer sample taken
@@ -81,6 +94,14 @@ class CoreConfig:
     join_after_cycles: int = 100
     #: Std (rad) of that seed: a balanced robot's CoM is within ~5 mm of the target, ~1 deg.
     join_seed_sigma_rad: float = float(np.radians(1.5))
+
+    def __post_init__(self) -> None:
+        for name in ("rock_rate_radps", "rock_hold_s", "rock_tau_s", "rock_accel_nis"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0.0):
+                raise ValueError(f"CoreConfig.{name}={v!r}: accepted a finite value >= 0")
+        if not (np.isfinite(self.max_gap_s) and self.max_gap_s > 0.0):
+            raise ValueError(f"CoreConfig.max_gap_s={self.max_gap_s!r}: accepted > 0 s")
 
 
 @dataclass
@@ -186,16 +207,22 @@ class ControllerCore:
         self._rate_f = np.zeros(2)
         self._raw, self._rates = np.zeros(2), np.zeros(2)
         self._R_ramp_imu, self._p_ramp_imu = np.zeros((3, 3)), np.zeros(3)
-        dt = config.dt_s
-        self._smooth_prm = np.array(
-            [
-                dt / (config.slope_tau_s + dt),
-                dt / (config.ff_rate_tau_s + dt),
-                config.ff_rate_max_radps,
-                config.slope_tau_s,
-                config.ff_rate_slew_radps2 * dt,
-            ]
-        )
+        self._smooth_prm = np.zeros(K.N_SMOOTH)
+        sp = self._smooth_prm
+        sp[K.S_SLOPE_TAU], sp[K.S_FF_TAU] = config.slope_tau_s, config.ff_rate_tau_s
+        sp[K.S_RATE_MAX], sp[K.S_LEAD_TAU] = config.ff_rate_max_radps, config.slope_tau_s
+        sp[K.S_SLEW] = config.ff_rate_slew_radps2
+        sp[K.S_ROCK_RATE], sp[K.S_ROCK_HOLD] = config.rock_rate_radps, config.rock_hold_s
+        sp[K.S_ROCK_TAU], sp[K.S_ROCK_NIS] = config.rock_tau_s, config.rock_accel_nis
+        self._det = np.zeros(K.N_DET)
+        #: True while the rocking detector holds the feed-forward rate (this cycle).
+        self.rocking = False
+        #: Cycles the detector held the feed-forward rate (total).
+        self.n_rocking_cycles = 0
+        #: Cycle number of the estimator's last step (None: none yet).
+        self._est_cycle: int | None = None
+        #: Elapsed time (s) the last estimator step integrated over.
+        self.last_dt_s = config.dt_s
         self._slope_f: np.ndarray | None = None
         self.roll = self.pitch = 0.0
         #: The estimator's own output (the law uses a smoothed version, see slope_tau_s).
@@ -213,7 +240,10 @@ class ControllerCore:
         law.reset(self.q_start_full)
         law.step(self.q_start_full, np.eye(3), self.cfg.dt_s, A0_rate=np.zeros((3, 3)))
         z2, z33 = np.zeros(2), np.zeros((3, 3))
-        K.smooth_slope(z2, z2.copy(), z2.copy(), z2.copy(), self._smooth_prm, z33, z33.copy())
+        K.smooth_slope(
+            z2, z2.copy(), z2.copy(), z2.copy(), np.zeros(K.N_DET), self._smooth_prm,
+            self.cfg.dt_s, 0.0, z33, z33.copy(),
+        )  # fmt: skip
         K.imu_in_ramp(
             np.eye(3), np.zeros(3), self.R_ramp_foot, self._imu_offset, np.zeros(3), z33,
             np.zeros(3),
@@ -253,7 +283,8 @@ class ControllerCore:
             R_foot_imu, p_foot_chest, self.R_ramp_foot, self._imu_offset, self._pivot_foot,
             R_ramp_imu, p_ramp_imu,
         )  # fmt: skip
-        est = self.estimator.step(gyro, accel, R_ramp_imu, self.cfg.dt_s, p_ramp_imu_m=p_ramp_imu)
+        dt = self._elapsed_s(cycle)
+        est = self.estimator.step(gyro, accel, R_ramp_imu, dt, p_ramp_imu_m=p_ramp_imu)
         self.last_estimate = est
         if est.healthy:
             raw = self._raw
@@ -264,13 +295,24 @@ class ControllerCore:
             rates[0], rates[1] = est.roll_rate_radps, est.pitch_rate_radps
             self.est_roll, self.est_pitch = float(raw[0]), float(raw[1])
             # Low-pass with lead (a first-order filter lags a ramp moving at rate v by tau v)
-            self.roll, self.pitch = K.smooth_slope(
-                raw, rates, self._slope_f, self._rate_f, self._smooth_prm, self.A0, self.A0_rate
-            )
+            self.roll, self.pitch, self.rocking = K.smooth_slope(
+                raw, rates, self._slope_f, self._rate_f, self._det, self._smooth_prm, dt,
+                self.estimator.window_nis, self.A0, self.A0_rate,
+            )  # fmt: skip
+            self.n_rocking_cycles += self.rocking
         else:
             flags |= FLAG_ESTIMATOR_UNHEALTHY | FLAG_SLOPE_FROZEN
             self.A0_rate[:] = 0.0
         return self.A0, flags
+
+    def _elapsed_s(self, cycle: int) -> float:
+        """Time (s) since the estimator's last step, from the cycle numbers: one cycle
+        normally, 31 after a 30 ms sensor gap; capped at ``max_gap_s``. A cycle number not
+        after the last one (the robot restarted its count) counts as one cycle."""
+        last, self._est_cycle = self._est_cycle, cycle
+        if last is None or cycle <= last:
+            return self.cfg.dt_s
+        return min((cycle - last) * self.cfg.dt_s, max(self.cfg.max_gap_s, self.cfg.dt_s))
 
     def _new_law(self, q_ref_full: np.ndarray) -> ComProjectionLaw:
         """A law on the bus joints with ``q_ref_full`` (model order, rad) as posture reference."""
@@ -300,6 +342,7 @@ class ControllerCore:
             self.estimator.seed(roll, pitch, self.cfg.join_seed_sigma_rad)
             self._slope_f = np.array([roll, pitch])
             self._rate_f[:] = 0.0
+            self._det[:] = 0.0
             self.roll, self.pitch = self.est_roll, self.est_pitch = roll, pitch
             self.A0 = ramp_rotation(roll, pitch)
 

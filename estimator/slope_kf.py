@@ -168,6 +168,7 @@ class SlopeEstimator:
         self._flag_reinit = False
         self._flag_rejected = False
         self._last_nis = float("nan")
+        self._window_nis = float("nan")
         self._good_x = self.x.copy()
         self._good_P = self.P.copy()
         self._distrust_s = self._distrust_left_s = 0.0
@@ -243,6 +244,13 @@ class SlopeEstimator:
     def last_nis(self) -> float:
         """NIS of the last accelerometer tilt innovation (2 dof), nan if none yet."""
         return self._last_nis
+
+    @property
+    def window_nis(self) -> float:
+        """How far the accelerometer disagreed with the gyro-propagated slope in the last
+        update window: its NIS (2 dof), inf when the window rule dropped its samples (at least
+        half failed the norm gate), nan when it had none (or before initialisation)."""
+        return self._window_nis
 
     # ---------------------------------------------------------------- predict
     def predict(
@@ -392,7 +400,8 @@ class SlopeEstimator:
         q[3] = self._mem[10] if c.gyro_lpf_tau_s > 0 else 0.0
         q[4] = 1.0 if self._initialised else 0.0
         q[5] = 1.0 if (c.yaw_constraint and self._initialised) else 0.0
-        if self._win_gated >= self._acc_a[2]:
+        dropped = self._win_gated > 0 and self._win_gated >= self._acc_a[2]
+        if dropped:
             # at least half the window's samples failed the norm gate: the others are the
             # tails of the same disturbance (under the gate only by noise), drop them too
             self._acc_a[0:3] = 0.0
@@ -401,6 +410,12 @@ class SlopeEstimator:
         nis, use_a, use_c = K.window_measurement(
             self.x, self.P, self._acc_a, self._acc_c, q, self._z, self._Hw, self._Rw
         )
+        if dropped and self._initialised:
+            self._window_nis = math.inf
+        elif had_a:
+            self._window_nis = nis
+        else:
+            self._window_nis = math.nan
         if had_a:
             self._last_nis = nis
             if not use_a:

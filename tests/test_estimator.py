@@ -361,3 +361,27 @@ def test_compiled_predict_and_update_equal_filterpy():
         np.testing.assert_allclose(a[key], b[key], rtol=1e-12, atol=1e-15, err_msg=key)
     np.testing.assert_allclose(fast.P, ref.P, rtol=1e-10, atol=1e-18)
     assert np.ptp(a["roll"][1000:]) > 1 * DEG  # the ramp moved: the filter worked
+
+
+def test_window_nis_says_how_far_the_accelerometer_disagrees():
+    """The controller's rocking detector reads it: small on a moving ramp, large for a wrong
+    gravity direction, inf for a window whose samples failed the norm gate, nan before any."""
+    d = _moving(33)
+    k_rot, k_push = (8000, 8200), (9000, 9300)
+    rot = rx(8 * DEG)  # gravity direction wrong by 8 deg, |f| unchanged
+    d.accel_mps2[k_rot[0] : k_rot[1]] = d.accel_mps2[k_rot[0] : k_rot[1]] @ rot.T
+    push = np.einsum("nji,j->ni", d.R_world_imu[k_push[0] : k_push[1]], np.array([4.0, 0, 0]))
+    d.accel_mps2[k_push[0] : k_push[1]] += push
+    est = SlopeEstimator()
+    assert math.isnan(est.window_nis)
+    nis = np.full(d.t_s.size, np.nan)
+    for k in range(d.t_s.size):
+        est.step(d.gyro_radps[k], d.accel_mps2[k], d.R_ramp_imu[k], 1e-3,
+                 p_ramp_imu_m=d.p_ramp_imu_m[k])  # fmt: skip
+        nis[k] = est.window_nis
+    quiet = (d.t_s > 2.0) & (d.t_s < 7.9)
+    assert np.all(np.isfinite(nis[quiet])) and np.percentile(nis[quiet], 99) < 20.0
+    # chi2(2) at 1 - 1e-9 is 41.4: the rotated gravity is far beyond it ...
+    assert np.median(nis[k_rot[0] + 20 : k_rot[1]]) > 100.0
+    # ... and the push fails the norm gate: whole windows dropped
+    assert np.isinf(nis[k_push[0] + 20 : k_push[1] - 20]).mean() > 0.9

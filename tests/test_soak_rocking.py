@@ -41,7 +41,6 @@ def _bus() -> str:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 20 section 1: falls at 12.44 s (fix follows)")
 def test_robot_silence_in_the_fast_pitch_descent_does_not_make_the_robot_fall(tmp_path):
     plan = tmp_path / "silence.toml"
     plan.write_text(SILENCE_PLAN)
