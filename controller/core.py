@@ -84,6 +84,19 @@ class CoreConfig:
     rock_tau_s: float = 0.15
     #: chi-square (2 dof) at 1 - 1e-9: the accelerometer far outside its noise.
     rock_accel_nis: float = 41.4
+    #: While rocking (and ``rock_distrust_s`` after), the estimator's accelerometer noise is
+    #: this (m/s^2; SlopeEstimator.distrust_accel): the rocking body's specific force is not
+    #: gravity, and must neither drag the slope nor re-initialise it.
+    rock_accel_sigma_mps2: float = 2.0
+    rock_distrust_s: float = 0.2
+    #: Anti-windup of the commanded posture (rad, 0 = off): before each law step, each joint's
+    #: lead of the command over the measured posture is kept within this of its usual lead (a
+    #: low-pass of it, ``cmd_lead_tau_s``: the servos' lag and static error, e.g. 1.5 deg on
+    #: a loaded arm). While the commands do not reach the servos (a controller silence: the
+    #: servos hold) the law would otherwise integrate its command away from the held posture,
+    #: and the servos jump there when the commands come back: a kick that rocks the robot.
+    cmd_lead_max_rad: float = float(np.radians(0.25))
+    cmd_lead_tau_s: float = 0.15
     #: Longest sensor gap (s) the estimator integrates over (the elapsed time from the cycle
     #: numbers); a longer one is integrated as this long.
     max_gap_s: float = 1.0
@@ -96,12 +109,17 @@ class CoreConfig:
     join_seed_sigma_rad: float = float(np.radians(1.5))
 
     def __post_init__(self) -> None:
-        for name in ("rock_rate_radps", "rock_hold_s", "rock_tau_s", "rock_accel_nis"):
+        for name in (
+            "rock_rate_radps", "rock_hold_s", "rock_tau_s", "rock_accel_nis",
+            "cmd_lead_max_rad", "cmd_lead_tau_s",
+        ):  # fmt: skip
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0.0):
                 raise ValueError(f"CoreConfig.{name}={v!r}: accepted a finite value >= 0")
-        if not (np.isfinite(self.max_gap_s) and self.max_gap_s > 0.0):
-            raise ValueError(f"CoreConfig.max_gap_s={self.max_gap_s!r}: accepted > 0 s")
+        for name in ("max_gap_s", "rock_accel_sigma_mps2", "rock_distrust_s"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0.0):
+                raise ValueError(f"CoreConfig.{name}={v!r}: accepted a finite value > 0")
 
 
 @dataclass
@@ -215,6 +233,9 @@ class ControllerCore:
         sp[K.S_ROCK_RATE], sp[K.S_ROCK_HOLD] = config.rock_rate_radps, config.rock_hold_s
         sp[K.S_ROCK_TAU], sp[K.S_ROCK_NIS] = config.rock_tau_s, config.rock_accel_nis
         self._det = np.zeros(K.N_DET)
+        self._lead = np.zeros(len(config.bus_joints))
+        self._lead_ref = np.zeros(len(config.bus_joints))
+        self._lead_a = config.dt_s / (config.cmd_lead_tau_s + config.dt_s)
         #: True while the rocking detector holds the feed-forward rate (this cycle).
         self.rocking = False
         #: Cycles the detector held the feed-forward rate (total).
@@ -299,7 +320,11 @@ class ControllerCore:
                 raw, rates, self._slope_f, self._rate_f, self._det, self._smooth_prm, dt,
                 self.estimator.window_nis, self.A0, self.A0_rate,
             )  # fmt: skip
-            self.n_rocking_cycles += self.rocking
+            if self.rocking:
+                self.n_rocking_cycles += 1
+                self.estimator.distrust_accel(
+                    self.cfg.rock_distrust_s, self.cfg.rock_accel_sigma_mps2
+                )
         else:
             flags |= FLAG_ESTIMATOR_UNHEALTHY | FLAG_SLOPE_FROZEN
             self.A0_rate[:] = 0.0
@@ -335,6 +360,8 @@ class ControllerCore:
         if near_known and not self.joined:
             start[self.bus_idx] = q_known
         self.law.reset(start)
+        # the usual lead starts at the start posture's (the servos hold that posture)
+        self._lead_ref[:] = self.law.q_cmd_full[self.law.idx] - q_meas
         self._pivot_foot = 0.5 * self.law.p_lf_des
         self.q_hold = np.clip(start[self.bus_idx], self.lo, self.hi)
         if self.joined and self.cfg.variant == "sesc-kf":
@@ -345,6 +372,22 @@ class ControllerCore:
             self._det[:] = 0.0
             self.roll, self.pitch = self.est_roll, self.est_pitch = roll, pitch
             self.A0 = ramp_rotation(roll, pitch)
+
+    def _anti_windup(self, q_meas: np.ndarray) -> np.ndarray:
+        """Keep each joint's lead of the law's command over the measured posture within
+        ``cmd_lead_max_rad`` of its usual lead (see CoreConfig), never moving the command by
+        more than the rate limit from the previous one; writes the law's commanded posture
+        back and returns it (bus order, rad)."""
+        qc, idx, lead, ref = self.law.q_cmd_full, self.law.idx, self._lead, self._lead_ref
+        d = self.cfg.cmd_lead_max_rad
+        np.subtract(qc[idx], q_meas, out=lead)
+        np.clip(lead, ref - d, ref + d, out=lead)
+        q = q_meas + lead
+        step = self.cfg.law.rate_limit_radps * self.cfg.dt_s
+        np.clip(q, self.q_hold - step, self.q_hold + step, out=q)
+        qc[idx] = q
+        ref += self._lead_a * (q - q_meas - ref)
+        return q
 
     def posture_slope(self, q_full_rad: np.ndarray) -> tuple[float, float]:
         """The ramp (roll, pitch) rad under which posture ``q_full_rad`` (model order) puts the
@@ -389,7 +432,10 @@ class ControllerCore:
             flags |= FLAG_RATE_LIMITED
         if out.limit_clamped:
             flags |= FLAG_LIMIT_CLAMPED
-        q_cmd = np.clip(out.q_cmd_rad, self.lo, self.hi)
+        q_law = out.q_cmd_rad
+        if self.cfg.cmd_lead_max_rad > 0.0:
+            q_law = self._anti_windup(q_meas)
+        q_cmd = np.clip(q_law, self.lo, self.hi)
         if not np.all(np.isfinite(q_cmd)):
             return self.hold_command(cycle, flags | FLAG_BAD_INPUT)
         self.q_hold = q_cmd

@@ -425,12 +425,14 @@ def output_values(x, P, mem, A0):
 
 
 @njit(cache=True)
-def window_measurement(x, P, acc_a, acc_c, q, z, H, Rm) -> tuple[float, bool, bool]:
-    """Build the window measurement into z (3,1), H (3,7), Rm (3,3); return (nis, a, c).
+def window_measurement(x, P, acc_a, acc_c, q, z, H, Rm) -> tuple[float, float, bool, bool]:
+    """Build the window measurement into z (3,1), H (3,7), Rm (3,3); return (nis, nis with
+    the configured dyn var, a, c).
 
     Rows 0, 1: accelerometer tilt (H = [I 0 I]: angle + offset); row 2: no-yaw constraint
-    on the biases. q: 0 one-sample tilt var, 1 dyn var, 2 gyro var, 3 LPF alpha or 0,
-    4 use accel, 5 use constraint, 6 NIS gate, 7 gyro scale variance, 8 constraint gate.
+    on the biases. q: 0 one-sample tilt var, 1 dyn var (the configured one, or more while the
+    accelerometer is distrusted), 2 gyro var, 3 LPF alpha or 0, 4 use accel, 5 use constraint,
+    6 NIS gate, 7 gyro scale variance, 8 constraint gate, 9 configured dyn var.
     A row not used gets H = 0 (no information).
     """
     for i in range(3):
@@ -445,20 +447,30 @@ def window_measurement(x, P, acc_a, acc_c, q, z, H, Rm) -> tuple[float, bool, bo
     use_a = q[4] > 0.0 and m > 0.0
     use_c = q[5] > 0.0 and mc > 0.0
     nis = math.nan
+    nis_cfg = math.nan
     if use_a:
         y0 = acc_a[0] / m - x[5, 0]
         y1 = acc_a[1] / m - x[6, 0]
-        r0 = q[0] / m + q[1]
         cr = math.cos(x[0, 0])
+        r0 = q[0] / m + q[1]
         r1 = r0 / max(cr * cr, 1e-3)
-        s00 = P[0, 0] + 2.0 * P[0, 5] + P[5, 5] + r0
-        s11 = P[1, 1] + 2.0 * P[1, 6] + P[6, 6] + r1
+        p00 = P[0, 0] + 2.0 * P[0, 5] + P[5, 5]
+        p11 = P[1, 1] + 2.0 * P[1, 6] + P[6, 6]
         s01 = P[0, 1] + P[0, 6] + P[5, 1] + P[5, 6]
-        det = s00 * s11 - s01 * s01
-        if det > 0.0:
-            nis = (y0 * y0 * s11 - 2.0 * y0 * y1 * s01 + y1 * y1 * s00) / det
-        else:
-            nis = math.inf
+        for k in range(2):  # k = 0: the R in use; k = 1: the configured R
+            rr0 = r0 if k == 0 else q[0] / m + q[9]
+            rr1 = r1 if k == 0 else rr0 / max(cr * cr, 1e-3)
+            s00 = p00 + rr0
+            s11 = p11 + rr1
+            det = s00 * s11 - s01 * s01
+            if det > 0.0:
+                v = (y0 * y0 * s11 - 2.0 * y0 * y1 * s01 + y1 * y1 * s00) / det
+            else:
+                v = math.inf
+            if k == 0:
+                nis = v
+            else:
+                nis_cfg = v
         if not (nis <= q[6] and nis < math.inf):
             use_a = False
         else:
@@ -492,7 +504,9 @@ def window_measurement(x, P, acc_a, acc_c, q, z, H, Rm) -> tuple[float, bool, bo
                 H[2, 2 + j] = 0.0
     if not math.isfinite(nis):
         nis = math.inf if use_a or m > 0.0 else math.nan
-    return nis, use_a, use_c
+    if not math.isfinite(nis_cfg):
+        nis_cfg = math.inf if m > 0.0 and q[4] > 0.0 else math.nan
+    return nis, nis_cfg, use_a, use_c
 
 
 @njit(cache=True)

@@ -128,13 +128,14 @@ class SlopeEstimator:
         self._z = np.zeros((3, 1))
         self._Hw = np.zeros((3, N_X))
         self._Rw = np.eye(3)
-        self._wq = np.zeros(9)
+        self._wq = np.zeros(10)
         self._wq[0] = self._acc_var_1
         self._wq[1] = self._dyn_var
         self._wq[2] = c.gyro_sigma_radps**2
         self._wq[6] = c.nis_gate
         self._wq[7] = c.gyro.scale_sigma**2
         self._wq[8] = float(chi2.ppf(0.999, 1))
+        self._wq[9] = self._dyn_var
         self.n_rejected = 0
         self.n_gated = 0
         self.n_stale = 0
@@ -248,9 +249,23 @@ class SlopeEstimator:
     @property
     def window_nis(self) -> float:
         """How far the accelerometer disagreed with the gyro-propagated slope in the last
-        update window: its NIS (2 dof), inf when the window rule dropped its samples (at least
-        half failed the norm gate), nan when it had none (or before initialisation)."""
+        update window: its NIS (2 dof) with the configured accelerometer noise (also while
+        ``distrust_accel`` inflates the one in use), inf when the window rule dropped its
+        samples (at least half failed the norm gate), nan when it had none (or before
+        initialisation)."""
         return self._window_nis
+
+    def distrust_accel(self, duration_s: float, sigma_mps2: float) -> None:
+        """From now, the accelerometer's dynamic noise is ``sigma_mps2`` (m/s^2), falling back
+        linearly to the configured one over ``duration_s`` of predicted time (a caller that
+        knows the body is moving, e.g. rocking on its soles: its specific force then is not
+        gravity, and a persistent innovation must not re-initialise the slope from it)."""
+        if not (math.isfinite(duration_s) and duration_s > 0.0):
+            raise ValueError(f"distrust_accel duration_s={duration_s!r}: accepted > 0 s")
+        if not (math.isfinite(sigma_mps2) and sigma_mps2 > 0.0):
+            raise ValueError(f"distrust_accel sigma_mps2={sigma_mps2!r}: accepted > 0 m/s^2")
+        self._distrust_s = self._distrust_left_s = float(duration_s)
+        self._distrust_var = max((sigma_mps2 / self._g) ** 2, self._dyn_var)
 
     # ---------------------------------------------------------------- predict
     def predict(
@@ -407,13 +422,13 @@ class SlopeEstimator:
             self._acc_a[0:3] = 0.0
         self._win_gated = 0
         had_a = self._acc_a[2] > 0 and self._initialised
-        nis, use_a, use_c = K.window_measurement(
+        nis, nis_cfg, use_a, use_c = K.window_measurement(
             self.x, self.P, self._acc_a, self._acc_c, q, self._z, self._Hw, self._Rw
         )
         if dropped and self._initialised:
             self._window_nis = math.inf
         elif had_a:
-            self._window_nis = nis
+            self._window_nis = nis_cfg
         else:
             self._window_nis = math.nan
         if had_a:
