@@ -251,3 +251,54 @@ def test_elapsed_time_is_capped_and_a_restarted_count_is_one_cycle():
 def test_bad_detector_settings_are_refused_with_their_name(field, value):
     with pytest.raises(ValueError, match=field):
         make(**{field: value})
+
+
+def _tilted_accel(core: ControllerCore, roll_rad: float) -> np.ndarray:
+    """Specific force the chest IMU reads at posture Q0 on a still ramp rolled by roll_rad."""
+    import sesc
+
+    q = core.q_full.copy()
+    q[core.bus_idx] = Q0
+    sesc.forward_kinematics(core.model, core.data, q)
+    R_foot_imu, _ = sesc.frame_placement(core.model, core.data, core.imu_id)
+    R_world_imu = ramp_rotation(roll_rad, 0.0) @ core.R_ramp_foot @ R_foot_imu
+    return R_world_imu.T @ np.array([0.0, 0.0, 9.80665])
+
+
+def _frozen_robot(core: ControllerCore, n: int, follow_from: int | None = None):
+    """The core on a 6 deg rolled ramp whose robot does not move (its servos hold) until
+    ``follow_from``, then follows each command one cycle late; the commands' largest lead
+    over the measured posture (rad) in each phase."""
+    acc = _tilted_accel(core, 6 * DEG)
+    q_meas = Q0.copy()
+    leads, cmds = [], []
+    for k in range(n):
+        res = core.step(k, q_meas, np.zeros(3), acc)
+        leads.append(float(np.max(np.abs(res.q_cmd_rad - q_meas))))
+        cmds.append(res.q_cmd_rad.copy())
+        if follow_from is not None and k >= follow_from:
+            q_meas = res.q_cmd_rad.copy()
+    return np.array(leads), np.array(cmds)
+
+
+def test_anti_windup_keeps_the_command_near_a_robot_that_does_not_follow():
+    """Servos holding (a controller silence seen from the robot): without the anti-windup the
+    law integrates its command away from the held posture; with it the lead stays within the
+    bound (0.25 deg above the usual lead, which starts at 0 here)."""
+    on, off = make(), make(cmd_lead_max_rad=0.0)
+    lead_on, _ = _frozen_robot(on, 600)
+    lead_off, _ = _frozen_robot(off, 600)
+    assert lead_off.max() > 4 * DEG  # the law wants to move several degrees
+    bound = on.cfg.cmd_lead_max_rad * (1 + 600 * on._lead_a) + 1e-9  # the reference creeps
+    assert lead_on.max() < 2.0 * DEG and lead_on.max() <= bound
+    # the reference creeps at most at bound / tau: after 0.6 s far less than without
+    assert lead_on[-1] < 0.5 * lead_off[-1]
+
+
+def test_anti_windup_leaves_a_following_robot_alone():
+    """A robot that follows each command one cycle late (the servos' usual lag): the commands
+    are those of the law without the anti-windup, to the bit."""
+    on, off = make(), make(cmd_lead_max_rad=0.0)
+    _, cmd_on = _frozen_robot(on, 400, follow_from=0)
+    _, cmd_off = _frozen_robot(off, 400, follow_from=0)
+    np.testing.assert_array_equal(cmd_on, cmd_off)

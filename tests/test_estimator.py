@@ -385,3 +385,36 @@ def test_window_nis_says_how_far_the_accelerometer_disagrees():
     assert np.median(nis[k_rot[0] + 20 : k_rot[1]]) > 100.0
     # ... and the push fails the norm gate: whole windows dropped
     assert np.isinf(nis[k_push[0] + 20 : k_push[1] - 20]).mean() > 0.9
+
+
+def test_distrust_accel_keeps_a_rocking_body_from_dragging_the_slope():
+    """A 1 s wrong gravity direction (8 deg, |f| kept: a rocking body's specific force): with
+    distrust_accel renewed during it the estimate stays on the gyro (and no re-init), without
+    it the accelerometer drags the slope; window_nis still says how far it disagrees."""
+    d = _moving(34)
+    clean = run_filter(SlopeEstimator(), d)
+    k0, k1 = 6000, 7000
+    d.accel_mps2[k0:k1] = d.accel_mps2[k0:k1] @ rx(8 * DEG).T
+    errs, nis_in = {}, {}
+    for distrust in (False, True):
+        est = SlopeEstimator()
+        roll = np.empty(d.t_s.size)
+        nis = []
+        for k in range(d.t_s.size):
+            if distrust and k0 <= k < k1:
+                est.distrust_accel(0.2, 2.0)
+            e = est.step(d.gyro_radps[k], d.accel_mps2[k], d.R_ramp_imu[k], 1e-3,
+                         p_ramp_imu_m=d.p_ramp_imu_m[k])  # fmt: skip
+            roll[k] = e.roll_rad
+            if k0 + 20 <= k < k1:
+                nis.append(est.window_nis)
+        errs[distrust] = np.abs(roll - clean["roll"])[k0 : k1 + 500].max()
+        nis_in[distrust] = float(np.median(nis))
+        if distrust:
+            assert est.n_reinit == 0  # (without: 1 s of persistent innovation re-initialises)
+    assert errs[True] < 0.25 * DEG, np.degrees(errs[True])
+    assert errs[False] > 2.0 * DEG, np.degrees(errs[False])
+    assert nis_in[True] > 100.0  # the configured noise: the disagreement stays visible
+    for bad in ((0.0, 2.0), (0.2, -1.0), (math.nan, 2.0)):
+        with pytest.raises(ValueError, match="distrust_accel"):
+            SlopeEstimator().distrust_accel(*bad)
