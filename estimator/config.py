@@ -87,6 +87,20 @@ class AccelSpec:
         return math.sqrt((self.white_noise_counts * self.lsb_mps2) ** 2 + self.lsb_mps2**2 / 12)
 
 
+def stuck_run_for(white_noise_counts: float, p_false: float = 1e-12, longest: int = 50) -> int:
+    """Run of bit-identical 3-axis samples that a gyro with this white noise (counts RMS per
+    sample, independent samples) produces by chance with probability < p_false per sample:
+    one axis repeats when the difference of two samples (std sqrt(2) sigma) rounds to 0,
+    p1 = erf(0.25 / sigma). 0 (off) when the noise is too small for the run to stay short."""
+    if white_noise_counts <= 0.0:
+        return 0
+    p3 = math.erf(0.25 / white_noise_counts) ** 3
+    if p3 <= 0.0:
+        return 2
+    n = 1 + math.ceil(math.log(p_false) / math.log(p3))
+    return n if n <= longest else 0
+
+
 @dataclass(frozen=True, slots=True)
 class EstimatorConfig:
     """Everything the SlopeEstimator needs. Build it with `from_sensor_spec`.
@@ -125,6 +139,11 @@ class EstimatorConfig:
     max_tilt_rad: float = 45.0 * DEG
     #: cycles without a new gyro sample before `stale` is flagged
     stale_after: int = 20
+    #: this many bit-identical consecutive gyro samples (all 3 axes) are a stuck gyro: its
+    #: samples are then rejected (the last good ramp rates held, Q inflated) until it moves.
+    #: A gyro with the spec's white noise repeats itself so by chance with probability
+    #: < 1e-12 (from_sensor_spec derives it; 0: off, e.g. for a noiseless sensor).
+    gyro_stuck_after: int = 7
     #: held-rate error assumed while the gyro is missing or rejected (inflates Q), rad/s
     hold_rate_sigma_radps: float = 10.0 * DEG
     #: use the no-yaw ramp constraint as a pseudo-measurement of the third bias direction
@@ -156,6 +175,11 @@ class EstimatorConfig:
         _check("max_tilt_rad", self.max_tilt_rad, 0.0, math.pi / 2, lo_open=True)
         _check("reinit_after_nis_gated", self.reinit_after_nis_gated, 1, 10**9)
         _check("stale_after", self.stale_after, 1, 10**9)
+        _check("gyro_stuck_after", self.gyro_stuck_after, 0, 10**6)
+        if not isinstance(self.gyro_stuck_after, int):
+            raise EstimatorConfigError(
+                f"gyro_stuck_after={self.gyro_stuck_after!r}: accepted is an int >= 0"
+            )
         _check("hold_rate_sigma_radps", self.hold_rate_sigma_radps, 0.0, 100.0)
         _check("rate_output_tau_s", self.rate_output_tau_s, 0.0, 100.0)
         _check("lever_vel_tau_s", self.lever_vel_tau_s, 0.0, 10.0)
@@ -195,6 +219,7 @@ class EstimatorConfig:
             init_bias_sigma_radps=max(g.bias_sigma_radps, 1e-6),
             accel_norm_gate_mps2=4.0 * math.hypot(a.sample_sigma_mps2, dyn),
             rate_output_tau_s=g.lpf_tau_s,
+            gyro_stuck_after=stuck_run_for(g.white_noise_counts),
         )
         base.update(overrides)
         return cls(**base)  # type: ignore[arg-type]

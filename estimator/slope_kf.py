@@ -123,6 +123,9 @@ class SlopeEstimator:
         self._lk = np.zeros(17)
         self._kr = np.zeros(3)
         self._zero3 = np.zeros(3)
+        self._g_prev = np.zeros(3)
+        self.n_stuck = 0
+        """Gyro samples rejected as stuck (``gyro_stuck_after`` bit-identical in a row)."""
         self._A0 = np.eye(3)
         # window measurement workspace: rows roll tilt, pitch tilt, yaw constraint
         self._z = np.zeros((3, 1))
@@ -164,6 +167,8 @@ class SlopeEstimator:
         self._win_gated = 0
         self._start_window()
         self._missing_run = 0
+        self._same_run = 0
+        self._have_g = False
         self._nis_run = 0
         self._flag_gated = False
         self._flag_reinit = False
@@ -294,10 +299,22 @@ class SlopeEstimator:
         else:
             w = _as_vec3("omega_rel_imu_radps", omega_rel_imu_radps)
             w_given = bool(np.isfinite(w).all())
+        stuck = False
+        n_stuck = self.config.gyro_stuck_after
+        if present and n_stuck > 0:
+            p = self._g_prev
+            same = self._have_g and g[0] == p[0] and g[1] == p[1] and g[2] == p[2]
+            self._same_run = self._same_run + 1 if same else 1
+            p[0], p[1], p[2] = g[0], g[1], g[2]
+            self._have_g = True
+            stuck = self._same_run >= n_stuck
         st = K.predict_prep(
-            g, present, R, w, w_given, dt, self._params, self._mem, self._Rp, self.x,
-            self._Phi, self._U, self._Q, self._acc_c, self._Rmid,
+            g, present and not stuck, R, w, w_given, dt, self._params, self._mem, self._Rp,
+            self.x, self._Phi, self._U, self._Q, self._acc_c, self._Rmid,
         )  # fmt: skip
+        if stuck:  # held like a rejected sample, not missing: the estimate stays healthy
+            st = (st & ~K.GYRO_MISSING) | K.GYRO_REJECTED
+            self.n_stuck += 1
         if st & (K.GYRO_REJECTED | K.R_INVALID):
             self.n_rejected += 1
             self._flag_rejected = True

@@ -22,6 +22,7 @@ from estimator import (
     SlopeEstimate,
     SlopeEstimator,
 )
+from estimator.config import stuck_run_for
 from estimator.rotations import a0_from_roll_pitch, rx, rz, tilt_from_specific_force
 from estimator.simulate import SimConfig, run_filter, simulate
 
@@ -418,3 +419,46 @@ def test_distrust_accel_keeps_a_rocking_body_from_dragging_the_slope():
     for bad in ((0.0, 2.0), (0.2, -1.0), (math.nan, 2.0)):
         with pytest.raises(ValueError, match="distrust_accel"):
             SlopeEstimator().distrust_accel(*bad)
+
+
+def test_a_stuck_gyro_is_rejected_and_the_ramp_rate_held():
+    """The gyro frozen for 0.5 s (bit-identical counts) on the moving ramp while the chest
+    sways (+-10 deg, 0.5 Hz): taken as the ramp rate, frozen samples minus the chest's own
+    rotation run the estimate away; rejected after gyro_stuck_after samples, the last good ramp
+    rate is held and the estimate stays on the truth. A noisy gyro is never taken as stuck."""
+    d = simulate(SimConfig(seed=35, duration_s=12.0, gyro_bias0_radps=BIAS, sway_amp_rad=10 * DEG))
+    k0, k1 = 8000, 8500
+    d.gyro_radps[k0:k1] = d.gyro_radps[k0]
+    errs = {}
+    for n in (EstimatorConfig.from_sensor_spec().gyro_stuck_after, 0):
+        est = SlopeEstimator(EstimatorConfig.from_sensor_spec(gyro_stuck_after=n))
+        err = np.empty(d.t_s.size)
+        healthy = np.empty(d.t_s.size, dtype=bool)
+        stuck_seen = []
+        for k in range(d.t_s.size):
+            e = est.step(d.gyro_radps[k], d.accel_mps2[k], d.R_ramp_imu[k], 1e-3,
+                         p_ramp_imu_m=d.p_ramp_imu_m[k])  # fmt: skip
+            err[k] = math.hypot(e.roll_rad - d.roll_rad[k], e.pitch_rad - d.pitch_rad[k])
+            healthy[k] = e.healthy
+            stuck_seen.append(est.n_stuck)
+        errs[n] = err[k0 : k1 + 200].max()
+        assert healthy[k0:k1].all()  # held, not stale: the slope is not frozen
+        if n:
+            assert est.n_stuck == k1 - k0 - (n - 1)
+            assert stuck_seen[k0 + n - 2] == 0 and stuck_seen[k0 + n - 1] == 1
+    # measured: 0.34 deg (the same run without the freeze: 0.11), 5.8 deg without the rule
+    assert errs[7] < 0.5 * DEG, np.degrees(errs[7])
+    assert errs[0] > 10 * errs[7], np.degrees(errs[0])
+    # the run that a gyro with this white noise repeats by chance with probability < 1e-12
+    assert (stuck_run_for(1.5), stuck_run_for(1.0), stuck_run_for(0.0), stuck_run_for(0.2)) == (
+        7,
+        9,
+        0,
+        0,
+    )
+
+
+@pytest.mark.parametrize("bad", [-1, 2.5, float("nan")])
+def test_bad_gyro_stuck_after_is_refused_with_its_name(bad):
+    with pytest.raises(EstimatorConfigError, match="gyro_stuck_after"):
+        EstimatorConfig.from_sensor_spec(gyro_stuck_after=bad)
