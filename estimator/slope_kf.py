@@ -123,18 +123,22 @@ class SlopeEstimator:
         self._lk = np.zeros(17)
         self._kr = np.zeros(3)
         self._zero3 = np.zeros(3)
+        self._g_prev = np.zeros(3)
+        self.n_stuck = 0
+        """Gyro samples rejected as stuck (``gyro_stuck_after`` bit-identical in a row)."""
         self._A0 = np.eye(3)
         # window measurement workspace: rows roll tilt, pitch tilt, yaw constraint
         self._z = np.zeros((3, 1))
         self._Hw = np.zeros((3, N_X))
         self._Rw = np.eye(3)
-        self._wq = np.zeros(9)
+        self._wq = np.zeros(10)
         self._wq[0] = self._acc_var_1
         self._wq[1] = self._dyn_var
         self._wq[2] = c.gyro_sigma_radps**2
         self._wq[6] = c.nis_gate
         self._wq[7] = c.gyro.scale_sigma**2
         self._wq[8] = float(chi2.ppf(0.999, 1))
+        self._wq[9] = self._dyn_var
         self.n_rejected = 0
         self.n_gated = 0
         self.n_stale = 0
@@ -163,11 +167,14 @@ class SlopeEstimator:
         self._win_gated = 0
         self._start_window()
         self._missing_run = 0
+        self._same_run = 0
+        self._have_g = False
         self._nis_run = 0
         self._flag_gated = False
         self._flag_reinit = False
         self._flag_rejected = False
         self._last_nis = float("nan")
+        self._window_nis = float("nan")
         self._good_x = self.x.copy()
         self._good_P = self.P.copy()
         self._distrust_s = self._distrust_left_s = 0.0
@@ -244,6 +251,27 @@ class SlopeEstimator:
         """NIS of the last accelerometer tilt innovation (2 dof), nan if none yet."""
         return self._last_nis
 
+    @property
+    def window_nis(self) -> float:
+        """How far the accelerometer disagreed with the gyro-propagated slope in the last
+        update window: its NIS (2 dof) with the configured accelerometer noise (also while
+        ``distrust_accel`` inflates the one in use), inf when the window rule dropped its
+        samples (at least half failed the norm gate), nan when it had none (or before
+        initialisation)."""
+        return self._window_nis
+
+    def distrust_accel(self, duration_s: float, sigma_mps2: float) -> None:
+        """From now, the accelerometer's dynamic noise is ``sigma_mps2`` (m/s^2), falling back
+        linearly to the configured one over ``duration_s`` of predicted time (a caller that
+        knows the body is moving, e.g. rocking on its soles: its specific force then is not
+        gravity, and a persistent innovation must not re-initialise the slope from it)."""
+        if not (math.isfinite(duration_s) and duration_s > 0.0):
+            raise ValueError(f"distrust_accel duration_s={duration_s!r}: accepted > 0 s")
+        if not (math.isfinite(sigma_mps2) and sigma_mps2 > 0.0):
+            raise ValueError(f"distrust_accel sigma_mps2={sigma_mps2!r}: accepted > 0 m/s^2")
+        self._distrust_s = self._distrust_left_s = float(duration_s)
+        self._distrust_var = max((sigma_mps2 / self._g) ** 2, self._dyn_var)
+
     # ---------------------------------------------------------------- predict
     def predict(
         self,
@@ -271,10 +299,22 @@ class SlopeEstimator:
         else:
             w = _as_vec3("omega_rel_imu_radps", omega_rel_imu_radps)
             w_given = bool(np.isfinite(w).all())
+        stuck = False
+        n_stuck = self.config.gyro_stuck_after
+        if present and n_stuck > 0:
+            p = self._g_prev
+            same = self._have_g and g[0] == p[0] and g[1] == p[1] and g[2] == p[2]
+            self._same_run = self._same_run + 1 if same else 1
+            p[0], p[1], p[2] = g[0], g[1], g[2]
+            self._have_g = True
+            stuck = self._same_run >= n_stuck
         st = K.predict_prep(
-            g, present, R, w, w_given, dt, self._params, self._mem, self._Rp, self.x,
-            self._Phi, self._U, self._Q, self._acc_c, self._Rmid,
+            g, present and not stuck, R, w, w_given, dt, self._params, self._mem, self._Rp,
+            self.x, self._Phi, self._U, self._Q, self._acc_c, self._Rmid,
         )  # fmt: skip
+        if stuck:  # held like a rejected sample, not missing: the estimate stays healthy
+            st = (st & ~K.GYRO_MISSING) | K.GYRO_REJECTED
+            self.n_stuck += 1
         if st & (K.GYRO_REJECTED | K.R_INVALID):
             self.n_rejected += 1
             self._flag_rejected = True
@@ -392,15 +432,22 @@ class SlopeEstimator:
         q[3] = self._mem[10] if c.gyro_lpf_tau_s > 0 else 0.0
         q[4] = 1.0 if self._initialised else 0.0
         q[5] = 1.0 if (c.yaw_constraint and self._initialised) else 0.0
-        if self._win_gated >= self._acc_a[2]:
+        dropped = self._win_gated > 0 and self._win_gated >= self._acc_a[2]
+        if dropped:
             # at least half the window's samples failed the norm gate: the others are the
             # tails of the same disturbance (under the gate only by noise), drop them too
             self._acc_a[0:3] = 0.0
         self._win_gated = 0
         had_a = self._acc_a[2] > 0 and self._initialised
-        nis, use_a, use_c = K.window_measurement(
+        nis, nis_cfg, use_a, use_c = K.window_measurement(
             self.x, self.P, self._acc_a, self._acc_c, q, self._z, self._Hw, self._Rw
         )
+        if dropped and self._initialised:
+            self._window_nis = math.inf
+        elif had_a:
+            self._window_nis = nis_cfg
+        else:
+            self._window_nis = math.nan
         if had_a:
             self._last_nis = nis
             if not use_a:

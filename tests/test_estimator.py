@@ -22,6 +22,7 @@ from estimator import (
     SlopeEstimate,
     SlopeEstimator,
 )
+from estimator.config import stuck_run_for
 from estimator.rotations import a0_from_roll_pitch, rx, rz, tilt_from_specific_force
 from estimator.simulate import SimConfig, run_filter, simulate
 
@@ -361,3 +362,103 @@ def test_compiled_predict_and_update_equal_filterpy():
         np.testing.assert_allclose(a[key], b[key], rtol=1e-12, atol=1e-15, err_msg=key)
     np.testing.assert_allclose(fast.P, ref.P, rtol=1e-10, atol=1e-18)
     assert np.ptp(a["roll"][1000:]) > 1 * DEG  # the ramp moved: the filter worked
+
+
+def test_window_nis_says_how_far_the_accelerometer_disagrees():
+    """The controller's rocking detector reads it: small on a moving ramp, large for a wrong
+    gravity direction, inf for a window whose samples failed the norm gate, nan before any."""
+    d = _moving(33)
+    k_rot, k_push = (8000, 8200), (9000, 9300)
+    rot = rx(8 * DEG)  # gravity direction wrong by 8 deg, |f| unchanged
+    d.accel_mps2[k_rot[0] : k_rot[1]] = d.accel_mps2[k_rot[0] : k_rot[1]] @ rot.T
+    push = np.einsum("nji,j->ni", d.R_world_imu[k_push[0] : k_push[1]], np.array([4.0, 0, 0]))
+    d.accel_mps2[k_push[0] : k_push[1]] += push
+    est = SlopeEstimator()
+    assert math.isnan(est.window_nis)
+    nis = np.full(d.t_s.size, np.nan)
+    for k in range(d.t_s.size):
+        est.step(d.gyro_radps[k], d.accel_mps2[k], d.R_ramp_imu[k], 1e-3,
+                 p_ramp_imu_m=d.p_ramp_imu_m[k])  # fmt: skip
+        nis[k] = est.window_nis
+    quiet = (d.t_s > 2.0) & (d.t_s < 7.9)
+    assert np.all(np.isfinite(nis[quiet])) and np.percentile(nis[quiet], 99) < 20.0
+    # chi2(2) at 1 - 1e-9 is 41.4: the rotated gravity is far beyond it ...
+    assert np.median(nis[k_rot[0] + 20 : k_rot[1]]) > 100.0
+    # ... and the push fails the norm gate: whole windows dropped
+    assert np.isinf(nis[k_push[0] + 20 : k_push[1] - 20]).mean() > 0.9
+
+
+def test_distrust_accel_keeps_a_rocking_body_from_dragging_the_slope():
+    """A 1 s wrong gravity direction (8 deg, |f| kept: a rocking body's specific force): with
+    distrust_accel renewed during it the estimate stays on the gyro (and no re-init), without
+    it the accelerometer drags the slope; window_nis still says how far it disagrees."""
+    d = _moving(34)
+    clean = run_filter(SlopeEstimator(), d)
+    k0, k1 = 6000, 7000
+    d.accel_mps2[k0:k1] = d.accel_mps2[k0:k1] @ rx(8 * DEG).T
+    errs, nis_in = {}, {}
+    for distrust in (False, True):
+        est = SlopeEstimator()
+        roll = np.empty(d.t_s.size)
+        nis = []
+        for k in range(d.t_s.size):
+            if distrust and k0 <= k < k1:
+                est.distrust_accel(0.2, 2.0)
+            e = est.step(d.gyro_radps[k], d.accel_mps2[k], d.R_ramp_imu[k], 1e-3,
+                         p_ramp_imu_m=d.p_ramp_imu_m[k])  # fmt: skip
+            roll[k] = e.roll_rad
+            if k0 + 20 <= k < k1:
+                nis.append(est.window_nis)
+        errs[distrust] = np.abs(roll - clean["roll"])[k0 : k1 + 500].max()
+        nis_in[distrust] = float(np.median(nis))
+        if distrust:
+            assert est.n_reinit == 0  # (without: 1 s of persistent innovation re-initialises)
+    assert errs[True] < 0.25 * DEG, np.degrees(errs[True])
+    assert errs[False] > 2.0 * DEG, np.degrees(errs[False])
+    assert nis_in[True] > 100.0  # the configured noise: the disagreement stays visible
+    for bad in ((0.0, 2.0), (0.2, -1.0), (math.nan, 2.0)):
+        with pytest.raises(ValueError, match="distrust_accel"):
+            SlopeEstimator().distrust_accel(*bad)
+
+
+def test_a_stuck_gyro_is_rejected_and_the_ramp_rate_held():
+    """The gyro frozen for 0.5 s (bit-identical counts) on the moving ramp while the chest
+    sways (+-10 deg, 0.5 Hz): taken as the ramp rate, frozen samples minus the chest's own
+    rotation run the estimate away; rejected after gyro_stuck_after samples, the last good ramp
+    rate is held and the estimate stays on the truth. A noisy gyro is never taken as stuck."""
+    d = simulate(SimConfig(seed=35, duration_s=12.0, gyro_bias0_radps=BIAS, sway_amp_rad=10 * DEG))
+    k0, k1 = 8000, 8500
+    d.gyro_radps[k0:k1] = d.gyro_radps[k0]
+    errs = {}
+    for n in (EstimatorConfig.from_sensor_spec().gyro_stuck_after, 0):
+        est = SlopeEstimator(EstimatorConfig.from_sensor_spec(gyro_stuck_after=n))
+        err = np.empty(d.t_s.size)
+        healthy = np.empty(d.t_s.size, dtype=bool)
+        stuck_seen = []
+        for k in range(d.t_s.size):
+            e = est.step(d.gyro_radps[k], d.accel_mps2[k], d.R_ramp_imu[k], 1e-3,
+                         p_ramp_imu_m=d.p_ramp_imu_m[k])  # fmt: skip
+            err[k] = math.hypot(e.roll_rad - d.roll_rad[k], e.pitch_rad - d.pitch_rad[k])
+            healthy[k] = e.healthy
+            stuck_seen.append(est.n_stuck)
+        errs[n] = err[k0 : k1 + 200].max()
+        assert healthy[k0:k1].all()  # held, not stale: the slope is not frozen
+        if n:
+            assert est.n_stuck == k1 - k0 - (n - 1)
+            assert stuck_seen[k0 + n - 2] == 0 and stuck_seen[k0 + n - 1] == 1
+    # measured: 0.34 deg (the same run without the freeze: 0.11), 5.8 deg without the rule
+    assert errs[7] < 0.5 * DEG, np.degrees(errs[7])
+    assert errs[0] > 10 * errs[7], np.degrees(errs[0])
+    # the run that a gyro with this white noise repeats by chance with probability < 1e-12
+    assert (stuck_run_for(1.5), stuck_run_for(1.0), stuck_run_for(0.0), stuck_run_for(0.2)) == (
+        7,
+        9,
+        0,
+        0,
+    )
+
+
+@pytest.mark.parametrize("bad", [-1, 2.5, float("nan")])
+def test_bad_gyro_stuck_after_is_refused_with_its_name(bad):
+    with pytest.raises(EstimatorConfigError, match="gyro_stuck_after"):
+        EstimatorConfig.from_sensor_spec(gyro_stuck_after=bad)
