@@ -492,6 +492,18 @@ class NodeInjection:
             for e in eps:
                 s.add(Window(e.fault, e.start_s, e.end_s, e.axis, e.value))
             node.servos = s
+        fb = getattr(self, "fbus", None)
+        if fb is not None and any(e.kind == "bus" and e.fault == "silence" for e in self.episodes):
+            seen = [fb.counts["silenced"]]
+
+            def sync_silenced() -> bool:
+                # frames silenced since the last call: the cycle just sent (its SYNC) never
+                # went out (one clock value per cycle's frames: all of them or none)
+                n = fb.counts["silenced"]
+                hit, seen[0] = n != seen[0], n
+                return hit
+
+            node.sync_silenced = sync_silenced
 
     def publish_rx(self, rx, cycles: int) -> None:
         """Copy the node's receiver counts (plus earlier incarnations) to the shared array."""

@@ -187,7 +187,7 @@ def row(cell: Cell, res: dict | None) -> dict:
         "unit": KINDS[cell.kind][1],
         "phase_s": cell.phase_s,
         "target": cell.target,
-        "passed": bool(res and res.get("passed")),
+        "passed": None if res is None else bool(res.get("passed")),  # None: not run
         "fell": m.get("fell"),
         "com_error_max_mm": ep.get("com_error_max_mm", m.get("com_error_max_mm")),
         "recovered": ep.get("recovered"),
@@ -212,13 +212,14 @@ def summarise(rows: list[dict]) -> dict:
     tgt = [r for r in rows if r["target"]]
     return {
         "cells": len(rows),
-        "passed": sum(r["passed"] for r in rows),
+        "passed": sum(r["passed"] is True for r in rows),
+        "not_run": sum(r["passed"] is None for r in rows),
         "target_cells": len(tgt),
-        "target_passed": sum(r["passed"] for r in tgt),
+        "target_passed": sum(r["passed"] is True for r in tgt),
         "failed": [
             {k: r[k] for k in ("kind", "magnitude", "phase_s", "com_error_max_mm", "why")}
             for r in rows
-            if not r["passed"]
+            if r["passed"] is False
         ],
     }
 
@@ -254,8 +255,10 @@ def heat_map(rows: list[dict], path: str, title: str) -> None:
     framed = np.zeros(grid.shape, dtype=bool)
     for r in rows:
         i, j = keys.index((r["kind"], r["magnitude"])), cols.index(r["phase_s"])
-        grid[i, j] = 1.0 if r["passed"] else 0.0
         v = r["com_error_max_mm"]
+        if r["passed"] is None:  # not run (interrupted): blank
+            continue
+        grid[i, j] = 1.0 if r["passed"] else 0.0
         text[i][j] = "-" if v is None else ("F" if r["fell"] else f"{v:.0f}")
         framed[i, j] = r["target"]
     fig, ax = plt.subplots(figsize=(1.2 + 0.55 * len(cols), 1.0 + 0.32 * len(keys)))
@@ -272,7 +275,8 @@ def heat_map(rows: list[dict], path: str, title: str) -> None:
     ax.set_yticks(range(len(keys)), [f"{k} {m:g} {KINDS[k][1]}" for k, m in keys], fontsize=7)
     ax.set_xlabel("phase of the default ramp [s] (fault starts there)")
     ax.set_title(
-        f"{title}: green pass, red fail; CoM error max [mm] (F fell); framed: #20 targets",
+        f"{title}: green pass, red fail, blank not run; CoM error max [mm] (F fell); "
+        "framed: #20 targets",
         fontsize=8,
     )
     fig.tight_layout()
@@ -295,7 +299,9 @@ def _html(rows: list[dict], summary: dict, paths: dict, title: str) -> None:
     html = (
         f"<!doctype html><meta charset='utf-8'><title>{escape(title)}</title>"
         f"<h1>{escape(title)}</h1><p>{summary['passed']} of {summary['cells']} cells passed; "
-        f"target cells (#20): {summary['target_passed']} of {summary['target_cells']}.</p>"
+        f"target cells (#20): {summary['target_passed']} of {summary['target_cells']}"
+        + (f"; {summary['not_run']} not run (interrupted)" if summary["not_run"] else "")
+        + ".</p>"
         f"<img src='{os.path.basename(paths['png'])}' style='max-width:100%'>"
         "<h2>Cells that failed</h2><table border=1 cellpadding=3><tr><th>fault</th>"
         "<th>magnitude</th><th>phase [s]</th><th>CoM max [mm]</th><th>why</th></tr>"

@@ -38,6 +38,7 @@ from hil.session import RunConfig, Session, node_configs, validate
 from hil.session.external import controller_argv
 from hil.soak_verdict import (
     check_logs,
+    counter_wraps,
     deadline_misses,
     evaluate_episode,
     junit_xml,
@@ -416,7 +417,13 @@ def run_soak(
     rogue_frames = {"forged": int(rogue_counts[0]), "replayed": int(rogue_counts[1])}
     wire = emu_sum.get("wire")
     late = wire["peer_frames_late"] if wire else 0
-    recon = reconcile(injected, len(kill_log), sum(rogue_frames.values()), wire_late=late)
+    recon = reconcile(
+        injected,
+        len(kill_log),
+        sum(rogue_frames.values()),
+        wire_late=late,
+        wraps=counter_wraps(episodes, contract),
+    )
     responses = [
         evaluate_episode(
             e,

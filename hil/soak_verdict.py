@@ -31,20 +31,45 @@ def slope_error_max(truth: dict, ctrl: dict, exclude: list[tuple[float, float]])
     return round(float(np.degrees(max(np.max(np.abs(dr)), np.max(np.abs(dp))))), 4)
 
 
-def reconcile(injected: dict, kills: int, rogue: int, wire_late: int = 0) -> dict:
+def counter_wraps(episodes: list[Episode], contract) -> dict[str, int]:
+    """Per sending node: frames its silences of >= 128 cycles may cost at the receiver (one
+    per frame ID the node sends and such silence; see ``reconcile``)."""
+    out = {}
+    for node in ("robot", "controller"):
+        ids = sum(1 for s in contract.specs.values() if (s.sender == "ROBOT") == (node == "robot"))
+        long = sum(
+            1
+            for e in episodes
+            if e.kind == "bus"
+            and e.fault == "silence"
+            and e.node == node
+            and e.duration_s >= 127.5 * contract.cycle_s
+        )
+        out[node] = long * ids
+    return out
+
+
+def reconcile(
+    injected: dict, kills: int, rogue: int, wire_late: int = 0, wraps: dict | None = None
+) -> dict:
     """Every frame a receiver lost or rejected must be explained by an injection.
 
     injected[node]: that node's injector counts (faults on frames it sent) and its receiver
     counts (rx_*). Frames sent by the robot are received by the controller and vice versa;
     babble reaches both; a controller restart resets its E2E counters (allowance per ID);
     frames the wire model delivered after their deadline (``wire_late``) never reach the robot.
+    ``wraps[node]``: frames of that node that a silence of >= 128 cycles may cost (one per
+    frame ID and such silence): its 8-bit E2E counter wrapped, so the receiver cannot tell the
+    gap from reordering (or repetition), rejects the first frame after it and resynchronises.
     """
+    wraps = wraps or {}
     out: dict = {"ok": True, "unexplained": [], "checks": []}
     babble = injected["robot"]["babble"] + injected["controller"]["babble"]
     for rx_node, tx_node in (("controller", "robot"), ("robot", "controller")):
         rx, tx = injected[rx_node], injected[tx_node]
         restart = kills * _CMD_IDS if rx_node == "robot" else 0
         extra = rogue if rx_node == "robot" else 0
+        wrap = int(wraps.get(tx_node, 0))
         gaps = (
             tx["dropped"]
             + tx["burst_dropped"]
@@ -61,9 +86,13 @@ def reconcile(injected: dict, kills: int, rogue: int, wire_late: int = 0) -> dic
                 "repeated+replayed",
                 rx["rx_repeated"] + rx["rx_secoc_replayed"],
                 # with SecOC a late (reordered, delayed) genuine command is a replay too
-                tx["duplicated"] + tx["reordered"] + tx["delayed"] + restart + extra,
+                tx["duplicated"] + tx["reordered"] + tx["delayed"] + restart + extra + wrap,
             ),
-            ("reordered", rx["rx_reordered"], tx["reordered"] + tx["delayed"] + restart + extra),
+            (
+                "reordered",
+                rx["rx_reordered"],
+                tx["reordered"] + tx["delayed"] + restart + extra + wrap,
+            ),
             (
                 "corrupted+bad_length+unknown_id+unauthenticated",
                 rx["rx_corrupted"]

@@ -205,6 +205,11 @@ class EmulatorNode:
         #: Optional hook ``on_cycle(cycle, truth, readings, targets_rad, command_or_None)``
         #: called after each cycle's command is applied (recording taps here; keep it cheap).
         self.on_cycle: Callable[..., None] | None = None
+        #: Optional hook (fault injection, lockstep): True when the SYNC whose answer is awaited
+        #: never reached the wire (a silence of this node's frames). No answer can come, so the
+        #: robot does not wait for one: a 200 ms silence costs no more wall time than 200 ms
+        #: (200 lockstep timeouts would be 2 s of quiet bus, a controller's idle timeout).
+        self.sync_silenced: Callable[[], bool] | None = None
 
     # -- bus helpers ----------------------------------------------------------------------
     def _bus_failed(self, exc: can.CanError) -> None:
@@ -341,6 +346,8 @@ class EmulatorNode:
         wait = cfg.lockstep_timeout_s if stats.connected else cfg.connect_timeout_s
         if self._missed_in_row >= cfg.missed_before_fast:
             wait = min(wait, cfg.lost_timeout_s)  # the controller is gone, not slow
+        if self.sync_silenced is not None and self.sync_silenced():
+            wait = 0.0  # its SYNC never went out: only what already arrived
         self._late_drop = False
         if self._rejoin:
             self._rejoin = False

@@ -81,8 +81,9 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(out))
     else:
+        not_run = f"; {out['not_run']} not run (interrupted)" if out["not_run"] else ""
         print(f"hil robustness: {out['passed']} of {out['cells']} cells passed; target cells "
-              f"{out['target_passed']} of {out['target_cells']}")  # fmt: skip
+              f"{out['target_passed']} of {out['target_cells']}{not_run}")  # fmt: skip
         for f in out["failed"]:
             print(f"  FAIL {f['kind']} {f['magnitude']:g} at {f['phase_s']:g} s: "
                   f"CoM max {f['com_error_max_mm']} mm; {f['why']}")  # fmt: skip
