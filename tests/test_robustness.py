@@ -104,3 +104,19 @@ def test_a_small_sweep_writes_its_table_heat_map_and_report(tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
     assert "robustness.png" in (out / "robustness.html").read_text()
     assert proc.returncode == (0 if summary["target_passed"] == 2 else 1)
+
+
+def test_cells_an_interrupted_sweep_never_ran_are_not_run_not_failed(tmp_path):
+    from hil.robustness import row, summarise, write_outputs
+
+    ran = Cell("robot_silence", 15, 0.5)
+    rep = {"passed": False, "criteria": {"never_fell": {"passed": False}}, "metrics": {},
+           "episodes": [{"ok": False, "why": "fell", "com_error_max_mm": 300.0}]}  # fmt: skip
+    rows = [row(ran, {"passed": False, "report": rep}), row(Cell("robot_silence", 15, 30.5), None)]
+    assert rows[0]["passed"] is False and rows[1]["passed"] is None
+    assert rows[1]["error"] == "not run"
+    s = summarise(rows)
+    assert (s["passed"], s["not_run"], s["target_passed"]) == (0, 1, 0)
+    assert [f["phase_s"] for f in s["failed"]] == [0.5]  # the one that ran and failed
+    paths = write_outputs(rows, str(tmp_path), "t")
+    assert "1 not run (interrupted)" in open(paths["html"]).read()
