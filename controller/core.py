@@ -305,7 +305,9 @@ class ControllerCore:
             R_ramp_imu, p_ramp_imu,
         )  # fmt: skip
         dt = self._elapsed_s(cycle)
-        est = self.estimator.step(gyro, accel, R_ramp_imu, dt, p_ramp_imu_m=p_ramp_imu)
+        # a sensor gap: all but the last cycle of it without samples (SlopeEstimator.predict)
+        gap = dt - self.cfg.dt_s if dt > 1.5 * self.cfg.dt_s else 0.0
+        est = self.estimator.step(gyro, accel, R_ramp_imu, dt, p_ramp_imu_m=p_ramp_imu, gap_s=gap)
         self.last_estimate = est
         if est.healthy:
             raw = self._raw

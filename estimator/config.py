@@ -146,6 +146,13 @@ class EstimatorConfig:
     gyro_stuck_after: int = 7
     #: held-rate error assumed while the gyro is missing or rejected (inflates Q), rad/s
     hold_rate_sigma_radps: float = 10.0 * DEG
+    #: held-rate error over a sensor gap (SlopeEstimator.predict gap_s), rad/s: the smoothed
+    #: ramp rate of just before it, off by the ramp's acceleration over the gap (the default
+    #: ramp: 0.1 rad/s^2 peak, 0.02 rad/s over 200 ms) plus its noise. Smaller than the hold
+    #: of a missing gyro, on purpose: an inflated angle variance lets the first accelerometer
+    #: samples after the gap, of a body the servos' restart has set rocking, pull the slope
+    #: (measured: 3 deg off for 1.6 s after a 200 ms robot silence with the 10 deg/s hold).
+    gap_rate_sigma_radps: float = 1.0 * DEG
     #: use the no-yaw ramp constraint as a pseudo-measurement of the third bias direction
     yaw_constraint: bool = True
     #: time constant of the first-order smoothing of the output rates, s
@@ -181,6 +188,7 @@ class EstimatorConfig:
                 f"gyro_stuck_after={self.gyro_stuck_after!r}: accepted is an int >= 0"
             )
         _check("hold_rate_sigma_radps", self.hold_rate_sigma_radps, 0.0, 100.0)
+        _check("gap_rate_sigma_radps", self.gap_rate_sigma_radps, 0.0, 100.0)
         _check("rate_output_tau_s", self.rate_output_tau_s, 0.0, 100.0)
         _check("lever_vel_tau_s", self.lever_vel_tau_s, 0.0, 10.0)
         _check("lever_rate_tau_s", self.lever_rate_tau_s, 0.0, 10.0)

@@ -279,15 +279,46 @@ class SlopeEstimator:
         R_ramp_imu: np.ndarray,
         dt_s: float,
         omega_rel_imu_radps: np.ndarray | None = None,
+        gap_s: float = 0.0,
     ) -> None:
         """Propagate by dt_s with the gyro (rad/s, IMU frame) as the control input.
 
         The chest's own rotation relative to the ramp (omega_rel_imu_radps, IMU frame, or the
         finite difference of R_ramp_imu between calls) is removed. gyro None = no new sample:
         the last good ramp rate is held (Q inflated) and the stale counter runs.
+
+        gap_s (s, of dt_s): a sensor gap, time before this sample without any (frames lost):
+        the ramp is propagated over it at its last good rate (Q inflated as for a missing
+        sample), and the gyro's de-lagging and trapezoid restart at this sample. Why: the
+        chest's rate jumps when the servos stop or restart during a gap, so the mean of the
+        gyro samples either side of it is not the chest's mean rate over it (measured: after a
+        200 ms robot silence on a ramp turning at 9.4 deg/s, the gap's 1.9 deg of pitch read
+        as -0.3 deg, and the robot's CoM error doubled).
         """
         dt = _check_dt(dt_s)
         R = _as_mat3("R_ramp_imu", R_ramp_imu)
+        gap = float(gap_s)
+        if not (math.isfinite(gap) and 0.0 <= gap < dt):
+            raise EstimatorInputError(f"gap_s={gap_s!r}: accepted 0 <= gap_s < dt_s ({dt} s)")
+        if gap > 0.0:
+            # the window so far is before the gap: its accelerometer samples judge the state
+            # of then, not the one propagated over the gap
+            if self._cycles_since_update > 0 and self._initialised:
+                self._propagate_cov()
+                self._window_update()
+            # held over the gap: the smoothed ramp rate (one cycle's rate carries the encoders'
+            # quantisation over 1 ms: measured 1.3-14 deg/s on a 6.8 deg/s roll)
+            self._mem[6], self._mem[7] = self._mem[8], self._mem[9]
+            prm = self._params
+            prm[5] = self.config.gap_rate_sigma_radps**2
+            K.predict_prep(
+                self._zero3, False, R, self._zero3, False, gap, prm, self._mem,
+                self._Rp, self.x, self._Phi, self._U, self._Q, self._acc_c, self._Rmid,
+            )  # fmt: skip
+            prm[5] = self.config.hold_rate_sigma_radps**2
+            if self._distrust_left_s > 0.0:
+                self._distrust_left_s = max(self._distrust_left_s - gap, 0.0)
+            dt -= gap
         if gyro_radps is None:
             g = self._zero3
             present = False
@@ -327,6 +358,8 @@ class SlopeEstimator:
         self._cycles_since_update += 1
         if self._distrust_left_s > 0.0:
             self._distrust_left_s = max(self._distrust_left_s - dt, 0.0)
+        if gap > 0.0:
+            self._mem[19] = dt + gap  # the lever-arm differences span the whole gap
         if self._cycles_since_update >= self.config.accel_update_every:
             self._propagate_cov()
 
@@ -498,10 +531,11 @@ class SlopeEstimator:
         omega_rel_imu_radps: np.ndarray | None = None,
         accel_kin_imu_mps2: np.ndarray | None = None,
         p_ramp_imu_m: np.ndarray | None = None,
+        gap_s: float = 0.0,
     ) -> SlopeEstimate:
-        """predict + update_accel + estimate (flags cover this call)."""
+        """predict + update_accel + estimate (flags cover this call); gap_s: see predict."""
         self._flag_gated = self._flag_reinit = self._flag_rejected = False
-        self.predict(gyro_radps, R_ramp_imu, dt_s, omega_rel_imu_radps)
+        self.predict(gyro_radps, R_ramp_imu, dt_s, omega_rel_imu_radps, gap_s)
         self.update_accel(accel_mps2, R_ramp_imu, accel_kin_imu_mps2, p_ramp_imu_m)
         return self.estimate()
 
