@@ -381,3 +381,66 @@ def test_bus_errors_are_one_line_and_a_signal_ends_it_cleanly(ctl_bin):
         assert "Network is down" in json.loads(out)["bus_error"]
     finally:
         subprocess.run(["ip", "link", "del", "dev", "vcan1"], check=False)
+
+
+# --- soaked through `hil soak --controller-cmd` on vcan0 -----------------------------------------
+
+SOAK_PLAN = """
+name = "c-on-vcan0"
+description = "the plan of tests/test_soak_external.py (its Python twin passes it)"
+[criteria]
+com_error_max_mm = 25.0
+slope_error_max_deg = 6.0
+recovery_s = 2.0
+stall_s = 300.0
+[bus.robot]
+loss_prob = 2e-4
+corrupt_prob = 2e-4
+duplicate_prob = 2e-4
+[bus.controller]
+loss_prob = 5e-4
+corrupt_prob = 5e-4
+duplicate_prob = 5e-4
+[[episode]]
+kind = "bus"
+fault = "silence"
+node = "controller"
+duration_s = 0.03
+every_s = 1000
+first_s = 3.0
+[[episode]]
+kind = "node"
+fault = "kill"
+node = "controller"
+duration_s = 0.1
+every_s = 1000
+first_s = 5.0
+"""
+
+
+def test_the_c_controller_is_soaked_with_bus_faults_and_a_kill(ctl_bin, tmp_path):
+    """The C binary as the soak's controller node on vcan0: killed and started again by the
+    soak, its transmitter's faults applied where the robot receives its frames; judged from
+    the robot's side like ours (issue 21, "Soak your own controller")."""
+    plan = tmp_path / "c.toml"
+    plan.write_text(SOAK_PLAN)
+    res = subprocess.run(
+        HIL + ["soak", "--bus", BUS, "--duration", "9", "--faults", str(plan), "--ramp",
+               "sine:roll_amp=0,pitch_amp=12,period=20,ramp_in=2", "--no-log", "--json",
+               "--controller-cmd", f"{ctl_bin} --bus {{bus}}"],
+        capture_output=True, text=True, timeout=580,
+    )  # fmt: skip
+    rep = json.loads(res.stdout.strip().splitlines()[-1])
+    assert rep["controller"] == "external", rep
+    assert rep["passed"], ({k: v for k, v in rep["criteria"].items() if not v["passed"]},
+                           [e for e in rep["episodes"] if not e["ok"]])  # fmt: skip
+    assert res.returncode == 0
+    inj = rep["counters"]
+    assert inj["controller"]["dropped"] + inj["controller"]["corrupted"] > 0
+    assert rep["reconciliation"]["ok"], rep["reconciliation"]
+    (kill,) = [e for e in rep["episodes"] if e["fault"] == "kill"]
+    assert kill["ok"] and kill["detected"], kill
+    # the restarted binary's JSON line of counters (the killed one's never came)
+    lines = [ln for ln in rep["controller_output"] if ln.startswith("{")]
+    last = json.loads(lines[-1])
+    assert 3000 < last["cycles"] < 4500, last  # it ran from 5.1 s to the end
