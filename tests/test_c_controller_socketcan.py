@@ -26,6 +26,7 @@ from test_c_controller_util import (
     make,
     no_compiler_reason,
 )
+from test_soak_external import EXT_PLAN
 from test_socketcan import (
     _Candump,
     _hil,
@@ -385,37 +386,9 @@ def test_bus_errors_are_one_line_and_a_signal_ends_it_cleanly(ctl_bin):
 
 # --- soaked through `hil soak --controller-cmd` on vcan0 -----------------------------------------
 
-SOAK_PLAN = """
-name = "c-on-vcan0"
-description = "the plan of tests/test_soak_external.py (its Python twin passes it)"
-[criteria]
-com_error_max_mm = 25.0
-slope_error_max_deg = 6.0
-recovery_s = 2.0
-stall_s = 300.0
-[bus.robot]
-loss_prob = 2e-4
-corrupt_prob = 2e-4
-duplicate_prob = 2e-4
-[bus.controller]
-loss_prob = 5e-4
-corrupt_prob = 5e-4
-duplicate_prob = 5e-4
-[[episode]]
-kind = "bus"
-fault = "silence"
-node = "controller"
-duration_s = 0.03
-every_s = 1000
-first_s = 3.0
-[[episode]]
-kind = "node"
-fault = "kill"
-node = "controller"
-duration_s = 0.1
-every_s = 1000
-first_s = 5.0
-"""
+# the plan of tests/test_soak_external.py (its Python twin passes it); the slow guest gets
+# more wall time before a stall counts
+SOAK_PLAN = EXT_PLAN.replace("stall_s = 120.0", "stall_s = 300.0")
 
 
 def test_the_c_controller_is_soaked_with_bus_faults_and_a_kill(ctl_bin, tmp_path):
