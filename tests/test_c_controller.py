@@ -432,8 +432,8 @@ def test_bad_arguments_are_one_line_errors_exit_2(built, args, needle):
         (["--dbc", "{missing}", "--bus", "virtual:x"], "cannot read it"),
         (["--dbc", "{fd}", "--bus", "vcan0"], "accepted INTERFACE:CHANNEL"),
         (["--dbc", "{fd}", "--bus", "udp_multicast:ff11::1@abc"], "port 'abc'; accepted 1..65535"),
-        (["--dbc", "{fd}", "--bus", "udp_multicast:ff02::1@18830"], "interface-local IPv6"),
-        (["--dbc", "{fd}", "--bus", "udp_multicast:239.1.1.1@18830"], "interface-local IPv6"),
+        (["--dbc", "{fd}", "--bus", "udp_multicast:::1@18830"], "interface-local IPv6"),
+        (["--dbc", "{fd}", "--bus", "udp_multicast:127.0.0.1@18830"], "interface-local IPv6"),
         (["--dbc", "{fd}", "--bus", "nosuchinterface:x"], "nosuchinterface"),
     ],
 )
