@@ -12,6 +12,9 @@ from hil.faultplan import Episode
 from hil.metrics import SLOPE_WARMUP_S
 
 _CMD_IDS = 2  # frame IDs the controller sends (JOINT_CMD, CTRL_HEARTBEAT): restart allowance
+#: Time (s) after an episode's end before its recovery may be judged: the robot's servo hold
+#: (after its 20 ms timeout) ends at the first command after the fault.
+HOLD_RELEASE_S = 0.02
 
 
 def slope_error_max(truth: dict, ctrl: dict, exclude: list[tuple[float, float]]) -> float | None:
@@ -152,8 +155,8 @@ def evaluate_episode(
 ) -> dict:
     """Detected / degraded safely / recovered for one episode, from the traces.
 
-    Recovered: in the 0.2 s before min(end + recovery_s, next_start_s) no servo hold, every
-    command accepted, CoM error within bounds."""
+    Recovered: in the 0.2 s before min(end + recovery_s, next_start_s), but not before
+    end + HOLD_RELEASE_S, no servo hold, every command accepted, CoM error within bounds."""
     t = truth["t_s"]
     rec_end = e.end_s + crit["recovery_s"]
     if next_start_s is not None:
@@ -181,7 +184,9 @@ def evaluate_episode(
         return out
     margin = truth["stability_margin_m"][win]
     safe = not bool(np.any(truth["fell"][win])) and not bool(np.nanmin(margin, initial=1.0) <= 0)
-    tail = win & (t >= rec_end - 0.2)
+    # the tail starts no earlier than the servo hold's release after the episode's own end (a
+    # next episode 0.2 s later would otherwise judge this one by its own last hold cycles)
+    tail = win & (t >= max(rec_end - 0.2, e.end_s + HOLD_RELEASE_S))
     # >= 90 % of the tail's commands accepted: a lockstep timeout on a loaded host is no fault
     recovered = bool(
         np.any(tail)
