@@ -145,14 +145,29 @@ class LogHistogram:
         b[i if i < len(b) else -1] += 1
 
     def quantile(self, q: float) -> float | None:
-        """The q-quantile (0..1), None if empty."""
+        """The q-quantile (0..1), None if empty: numpy's "linear" percentile, interpolated
+        between the bins of the two order statistics either side of its rank (a tail's
+        neighbours can be far apart: taking the upper one alone overstates p99)."""
         if not self.count:
             return None
-        rank = q * (self.count - 1)  # numpy's "linear" order statistic
+        rank = q * (self.count - 1)
+        j = int(rank)
+        frac = rank - j
+        lo = self._order_stat(j)
+        if frac == 0.0 or j + 1 >= self.count:
+            return lo
+        return lo + frac * (self._order_stat(j + 1) - lo)
+
+    def _order_stat(self, j: int) -> float:
+        """The j-th smallest value (0-based), to the bins' resolution, clamped to [min, max]."""
+        if j == 0:
+            return self.min
+        if j == self.count - 1:
+            return self.max
         seen = 0
         for i, c in enumerate(self._bins):
             seen += c
-            if seen > rank:
+            if seen > j:
                 v = self.lo * math.exp((i + 0.5) * self._rel)
                 return min(max(v, self.min), self.max)
         return self.max

@@ -77,6 +77,19 @@ def test_streaming_quantiles_are_within_a_tenth_of_a_percent_of_numpys(seed):
     assert LogHistogram().quantile(0.5) is None
 
 
+def test_a_sparse_tails_quantile_interpolates_between_its_neighbours():
+    # 1091 values: p99's rank 1080.9 falls between two tail values 6 us apart; numpy's
+    # linear percentile is near the upper one, the lower bin alone is 0.5 % low
+    rng = np.random.default_rng(3)
+    x = np.sort(rng.uniform(3e-4, 6e-4, 1091))
+    x[1075:] = 1.10e-3 + 6e-6 * np.arange(16)
+    h = LogHistogram()
+    for v in rng.permutation(x).tolist():
+        h.add(v)
+    for q in (0.5, 0.99, 0.995, 0.999, 1.0, 0.0):
+        assert h.quantile(q) == pytest.approx(np.percentile(x, 100 * q), rel=1e-3), q
+
+
 def test_merged_histograms_equal_one_of_everything():
     rng = np.random.default_rng(2)
     a, b, both = LogHistogram(), LogHistogram(), LogHistogram()
