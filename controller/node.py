@@ -66,6 +66,9 @@ class ControllerStats:
     stale_cycles: int = 0
     hold_cycles: int = 0
     frames_received: int = 0
+    #: complete sensor packets left unanswered because a newer one was already waiting (the
+    #: node fell behind: answering each in turn would make every answer late)
+    cycles_skipped: int = 0
     rt_scheduling: str = "not requested"
 
 
@@ -292,11 +295,41 @@ class ControllerNode:
             if isinstance(ev, canlink.Sync):
                 self._on_sync(ev)
             elif isinstance(ev, canlink.SensorPacket):
+                ev = self._newest(ev)
+                if ev is None:
+                    break
                 self._on_sensors(ev, t0)
             if self.cfg.max_cycles is not None and self.stats.cycles >= self.cfg.max_cycles:
                 break
         self.trace.close()
         return self.summary()
+
+    def _newest(self, pkt: canlink.SensorPacket) -> canlink.SensorPacket | None:
+        """The newest complete sensor packet among ``pkt`` and the frames already queued
+        behind it (None if the bus failed). A node that stalled (a page fault, a blocked
+        write, a descheduled core) answers the robot's cycle of now, not each cycle it missed:
+        in real time an answer after its tick is dropped, so answering the backlog in order
+        keeps every answer late. Skipped cycles reach the estimator as a gap (gap_s).
+        In lockstep nothing is queued behind a packet: the robot waits for its answer."""
+        recv, feed = self.bus.recv, self.rx.feed
+        while True:
+            try:
+                msg = recv(timeout=0.0)
+            except can.CanError as exc:
+                self._bus_failed(exc)
+                return None
+            if msg is None:
+                return pkt
+            ev = feed(msg)
+            if ev is None:
+                continue
+            self.stats.frames_received += 1
+            if isinstance(ev, canlink.SensorPacket):  # the last to arrive is the newest
+                self.stats.cycles_skipped += 1  # (a restarted robot counts from 0 again)
+                pkt = ev
+                self._syncs_without_sensors = 0
+            elif isinstance(ev, canlink.Sync):
+                self._on_sync(ev)
 
     def summary(self) -> dict:
         ct = self.trace.compute_us
@@ -311,6 +344,7 @@ class ControllerNode:
             "commands_sent": self.stats.commands_sent,
             "stale_cycles": self.stats.stale_cycles,
             "hold_cycles": self.stats.hold_cycles,
+            "cycles_skipped": self.stats.cycles_skipped,
             "frames_rejected": self.rx.stats.total_rejected,
             "frames_rejected_by_reason": self.rx.stats.totals(),
             "frames_lost": self.rx.stats.total_lost,
