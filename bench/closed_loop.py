@@ -182,12 +182,18 @@ def run(
             ctrl_rx, ctrl_tx = contract.controller_rx(), contract.controller_tx()
         res = None
         frames = robot_tx.sync(k) + robot_tx.sensors(pkt)
+        if contract.status_due(k):  # as the node: the servo hold is on ROBOT_STATUS
+            frames += robot_tx.status(
+                canlink.StatusPacket(k, 0, servos.hold, servos.hold, False, 0, 0, 0, 0)
+            )
         if not robot_silent and core is not None:
-            got = None
+            got, held = None, False
             for msg in frames:
                 ev = ctrl_rx.feed(msg)
                 if isinstance(ev, canlink.SensorPacket):
                     got = ev
+                elif isinstance(ev, canlink.StatusPacket) and ev.servo_hold:
+                    held = True
             if got is not None:
                 q = got.q_counts / scales.counts_per_rad
                 g = (
@@ -202,6 +208,8 @@ def run(
                 )
                 res = core.step(k, q, g, a)
                 ctrace.append(res, 0.0)
+            if held:  # after the sensors, as the node's frames come: ControllerNode._on_status
+                core.restart_law()
         if on_cycle is not None:
             on_cycle(k, core, res, tr, None if res is None else g, None if res is None else a)
         lost = active("controller_silence", k) is not None or active("cmd_loss", k) is not None

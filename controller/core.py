@@ -219,6 +219,7 @@ class ControllerCore:
         self.q_hold: np.ndarray | None = None
         #: True when the first cycle came after ``join_after_cycles`` (a restart).
         self.joined = False
+        self._resync = False  # restart_law() was called
         self.A0 = np.eye(3)
         self.A0_rate = np.zeros((3, 3))
         self._eye3 = np.eye(3)
@@ -352,10 +353,24 @@ class ControllerCore:
             left_foot=self.cfg.left_foot,
         )
 
-    def _start_law(self, cycle: int, q_meas: np.ndarray) -> None:
-        """(Re)start the law on the first valid cycle; ``self.q_full`` holds the measurement."""
-        self.law = self._new_law(self.q_full.copy())
+    def restart_law(self) -> None:
+        """The robot holds its servos (ROBOT_STATUS servo_hold): the commands of late did not
+        act, so the law's commanded posture is its own fiction. The next step starts the law
+        again from the measured posture (the estimator goes on); a command that then reaches
+        the robot continues from where the robot is instead of jumping to that fiction."""
+        if self.law is not None:
+            self._resync = True
+
+    def _start_law(self, cycle: int, q_meas: np.ndarray, resync: bool = False) -> None:
+        """(Re)start the law on the first valid cycle; ``self.q_full`` holds the measurement.
+        ``resync``: a restart after a servo hold (restart_law): the slope state is kept."""
         start = self.q_full.copy()
+        if resync:  # the same law (posture reference), its commanded posture the measured one
+            self.law.reset(start)
+            self._lead_ref[:] = self.law.q_cmd_full[self.law.idx] - q_meas
+            self.q_hold = np.clip(start[self.bus_idx], self.lo, self.hi)
+            return
+        self.law = self._new_law(self.q_full.copy())
         self.joined = cycle >= self.cfg.join_after_cycles
         q_known = self.q_start_full[self.bus_idx]
         near_known = np.max(np.abs(q_known - q_meas)) < np.radians(self.cfg.start_tolerance_deg)
@@ -423,6 +438,9 @@ class ControllerCore:
         self.q_full[self.bus_idx] = q_meas
         if self.law is None:
             self._start_law(cycle, q_meas)
+        elif self._resync:
+            self._resync = False
+            self._start_law(cycle, q_meas, resync=True)
         com_root = sesc.com(self.model, self.data, self.q_full)  # + forward kinematics
         A0, flags = self._slope(cycle, gyro_radps, accel_mps2, flags)
         if self.cfg.variant == "none":

@@ -69,6 +69,9 @@ class ControllerStats:
     #: complete sensor packets left unanswered because a newer one was already waiting (the
     #: node fell behind: answering each in turn would make every answer late)
     cycles_skipped: int = 0
+    #: ROBOT_STATUS frames reporting a servo hold (each restarts the law from the measured
+    #: posture: ControllerCore.restart_law)
+    hold_resyncs: int = 0
     rt_scheduling: str = "not requested"
 
 
@@ -294,6 +297,8 @@ class ControllerNode:
             self.stats.frames_received += 1
             if isinstance(ev, canlink.Sync):
                 self._on_sync(ev)
+            elif isinstance(ev, canlink.StatusPacket):
+                self._on_status(ev)
             elif isinstance(ev, canlink.SensorPacket):
                 ev = self._newest(ev)
                 if ev is None:
@@ -330,6 +335,17 @@ class ControllerNode:
                 self._syncs_without_sensors = 0
             elif isinstance(ev, canlink.Sync):
                 self._on_sync(ev)
+            elif isinstance(ev, canlink.StatusPacket):
+                self._on_status(ev)
+
+    def _on_status(self, status: canlink.StatusPacket) -> None:
+        """ROBOT_STATUS: while the robot reports a servo hold, our commands are not acting
+        (our transmitter is off the bus, or they arrive late): the law restarts from the
+        measured posture (ControllerCore.restart_law), so that the first command to act again
+        continues from where the robot is, not from the posture the law has drifted to."""
+        if status.servo_hold:
+            self.stats.hold_resyncs += 1
+            self.core.restart_law()
 
     def summary(self) -> dict:
         ct = self.trace.compute_us
@@ -345,6 +361,7 @@ class ControllerNode:
             "stale_cycles": self.stats.stale_cycles,
             "hold_cycles": self.stats.hold_cycles,
             "cycles_skipped": self.stats.cycles_skipped,
+            "hold_resyncs": self.stats.hold_resyncs,
             "frames_rejected": self.rx.stats.total_rejected,
             "frames_rejected_by_reason": self.rx.stats.totals(),
             "frames_lost": self.rx.stats.total_lost,

@@ -74,3 +74,33 @@ def test_a_stalled_controller_answers_the_newest_cycle_and_skips_the_backlog():
     assert answers == [BACKLOG - 1, *range(BACKLOG, BACKLOG + 20)]
     assert out["cycles_skipped"] == BACKLOG - 1 and out["cycles"] == 21
     assert out["frames_rejected"] == 0 and out["stale_cycles"] == 0
+
+
+def test_a_servo_hold_on_robot_status_restarts_the_law_from_the_measured_posture():
+    from canlink import StatusPacket
+
+    spec = f"virtual:hold-resync-{os.getpid()}"
+    contract = canlink.load_contract("fd")
+    scales = canlink.sensor_scales(contract)
+    node = ControllerNode(ControllerConfig(urdf_path=HOAP3_URDF, bus=spec, idle_timeout_s=0.5))
+    robot = canlink.open_bus(spec, fd=True)
+    tx, rx, rng = contract.robot_tx(), contract.robot_rx(), np.random.default_rng(1)
+    calls = []
+    restart = node.core.restart_law
+    node.core.restart_law = lambda: (calls.append(node.core.law is not None), restart())
+    try:
+        out: dict = {}
+        thread = threading.Thread(target=lambda: out.update(node.run()))
+        thread.start()
+        for k in range(30):
+            frames = _frames(tx, scales, k, rng)
+            if k % 10 == 0:  # the robot says it holds on cycle 20 only
+                frames += tx.status(StatusPacket(k, 0, k == 20, k == 20, False, 0, 0, 0, 0))
+            for m in frames:
+                robot.send(m)
+            _answers(robot, rx, time.monotonic() + 5.0, first=True)
+        thread.join(timeout=10)
+    finally:
+        node.close()
+        robot.shutdown()
+    assert calls == [True] and out["hold_resyncs"] == 1 and out["cycles"] == 30

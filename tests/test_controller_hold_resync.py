@@ -1,0 +1,46 @@
+"""A controller whose commands stop acting (its transmitter silent, issue 20's sweep) starts its
+law again from the measured posture when ROBOT_STATUS reports the servo hold.
+
+Against the simulator's truth: PyBullet in process (bench/closed_loop.py, the soak's controller
+silence, ROBOT_STATUS through the DBC codec), on the sweep's cell at phase 35.5 s of the default
+ramp (pitching at 9.4 deg/s when the fault hits). A 200 ms robot silence holds the servos the
+same way and the robot stands; a 200 ms controller silence fell (the law went on from its own
+undelivered commands, and the first command to arrive jumped the held posture to them)."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+from hil.robustness import T_FAULT_S, ramp_csv
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _closed_loop():
+    spec = importlib.util.spec_from_file_location("closed_loop", ROOT / "bench" / "closed_loop.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _cell(tmp_path, resync: bool) -> dict:
+    cl = _closed_loop()
+    if not resync:  # the controller before the fix: ROBOT_STATUS's servo hold ignored
+        cl.ControllerCore = type("NoResync", (cl.ControllerCore,), {"restart_law": lambda s: None})
+    ramp = tmp_path / "ramp.csv"
+    seconds = T_FAULT_S + 0.2 + 2.3  # the cell of `hil robustness`: 2 s to recover, 0.3 s tail
+    ramp_csv(35.5, str(ramp), end_s=seconds)
+    faults = (("controller_silence", T_FAULT_S, 0.2),)
+    return cl.run({}, seconds, ramp=f"csv:{ramp}", delay=1, faults=faults)  # as the node
+
+
+@pytest.mark.slow
+def test_a_200_ms_controller_silence_on_a_pitching_ramp_stands_within_the_criteria(tmp_path):
+    r = _cell(tmp_path, resync=True)
+    assert not r["fell"], r
+    assert r["com_error_max_mm"] <= 25.0, r  # the soak's criterion
+    old = _cell(tmp_path, resync=False)  # the reference that it is the resync that does it
+    assert old["fell"] or old["com_error_max_mm"] > 25.0, old
