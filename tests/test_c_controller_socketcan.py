@@ -43,7 +43,7 @@ pytestmark = [pytest.mark.socketcan, pytest.mark.timeout(600)]
 HIL = [sys.executable, "-m", "hil.cli"]
 BUS = "socketcan:vcan0"
 RAMP = "sine:roll_amp=0,pitch_amp=12,period=8"  # +-12 deg pitching, 9.4 deg/s at the peaks
-STAND_S = 10.0
+STAND_S = 6.5  # both peaks of the pitch (+12 deg at 2 s, -12 deg at 6 s) and its fastest at 4 s
 FALL_S = 3.0
 BAD_S = 3.0
 N_BAD = 3  # frames of each kind injected
@@ -398,7 +398,7 @@ def test_the_c_controller_is_soaked_with_bus_faults_and_a_kill(ctl_bin, tmp_path
     plan = tmp_path / "c.toml"
     plan.write_text(SOAK_PLAN)
     res = subprocess.run(
-        HIL + ["soak", "--bus", BUS, "--duration", "9", "--faults", str(plan), "--ramp",
+        HIL + ["soak", "--bus", BUS, "--duration", "7.5", "--faults", str(plan), "--ramp",
                "sine:roll_amp=0,pitch_amp=12,period=20,ramp_in=2", "--no-log", "--json",
                "--controller-cmd", f"{ctl_bin} --bus {{bus}}"],
         capture_output=True, text=True, timeout=580,
@@ -416,4 +416,4 @@ def test_the_c_controller_is_soaked_with_bus_faults_and_a_kill(ctl_bin, tmp_path
     # the restarted binary's JSON line of counters (the killed one's never came)
     lines = [ln for ln in rep["controller_output"] if ln.startswith("{")]
     last = json.loads(lines[-1])
-    assert 3000 < last["cycles"] < 4500, last  # it ran from 5.1 s to the end
+    assert 1800 < last["cycles"] < 3000, last  # it ran from 5.1 s to the end (7.5 s)

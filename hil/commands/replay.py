@@ -84,20 +84,38 @@ def replay_bus(reader, spec: str, speed: float) -> int:
 
 class _LogBus:
     """In-memory python-can bus for the offline controller: recv() yields the logged frames,
-    send() collects what the controller answers (never on any real bus)."""
+    send() collects what the controller answers (never on any real bus).
 
-    def __init__(self, frames) -> None:
+    As the lockstep robot that logged them, it puts out the next SYNC only after an answer
+    (or once the controller waits for it): a poll (``timeout=0``) before then finds the bus
+    empty, so a controller that skips a backlog (ControllerNode._newest) sees none."""
+
+    def __init__(self, frames, sync_id: int) -> None:
         import can
 
         self._can = can
         self._frames = frames
+        self._next = None
+        self._sync_id = sync_id
+        self._answered = True
         self.sent: list = []
         self.channel_info = "hil-replay"
 
     def recv(self, timeout=None):
-        return next(self._frames, None)
+        if self._next is None:
+            self._next = next(self._frames, None)
+        msg = self._next
+        if msg is None:
+            return None
+        if msg.arbitration_id == self._sync_id:
+            if not self._answered and timeout == 0.0:
+                return None
+            self._answered = False
+        self._next = None
+        return msg
 
     def send(self, msg, timeout=None) -> None:
+        self._answered = True
         self.sent.append(msg)
 
     def shutdown(self) -> None:
@@ -163,7 +181,9 @@ def offline_commands(reader, contract, cfg: dict) -> list:
     oracle = variant == "sesc-oracle"
     truth: dict = {}
     law = cfg.get("law") or None
-    bus = _LogBus(_robot_frames(reader, contract, truth, oracle))
+    bus = _LogBus(
+        _robot_frames(reader, contract, truth, oracle), contract.groups["sync"][0].frame_id
+    )
     try:
         node = ControllerNode(
             ControllerConfig(
