@@ -107,11 +107,16 @@ class CoreConfig:
     join_after_cycles: int = 100
     #: Std (rad) of that seed: a balanced robot's CoM is within ~5 mm of the target, ~1 deg.
     join_seed_sigma_rad: float = float(np.radians(1.5))
+    #: After a join, the slope smoothing follows the estimator for this long (s) while its rate
+    #: converges (~50 ms): started from rest, the feed-forward rate lagged a ramp turning at
+    #: 9 deg/s, and the rocking detector took the rate's convergence for rocking and held the
+    #: feed-forward at 0 for 0.4 s (a 100 ms kill: 28 mm of CoM error, 9 mm with the true slope).
+    join_settle_s: float = 0.05
 
     def __post_init__(self) -> None:
         for name in (
             "rock_rate_radps", "rock_hold_s", "rock_tau_s", "rock_accel_nis",
-            "cmd_lead_max_rad", "cmd_lead_tau_s",
+            "cmd_lead_max_rad", "cmd_lead_tau_s", "join_settle_s",
         ):  # fmt: skip
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0.0):
@@ -220,6 +225,7 @@ class ControllerCore:
         #: True when the first cycle came after ``join_after_cycles`` (a restart).
         self.joined = False
         self._resync = False  # restart_law() was called
+        self._settle_left_s = 0.0  # join settling left (CoreConfig.join_settle_s)
         self.A0 = np.eye(3)
         self.A0_rate = np.zeros((3, 3))
         self._eye3 = np.eye(3)
@@ -318,6 +324,9 @@ class ControllerCore:
             rates = self._rates
             rates[0], rates[1] = est.roll_rate_radps, est.pitch_rate_radps
             self.est_roll, self.est_pitch = float(raw[0]), float(raw[1])
+            if self._settle_left_s > 0.0:  # just joined: the estimator's rate converges
+                self._settle_left_s -= dt
+                self._det[:] = 0.0  # the rocking detector starts from the converged rate
             # Low-pass with lead (a first-order filter lags a ramp moving at rate v by tau v)
             self.roll, self.pitch, self.rocking = K.smooth_slope(
                 raw, rates, self._slope_f, self._rate_f, self._det, self._smooth_prm, dt,
@@ -387,6 +396,7 @@ class ControllerCore:
             self._slope_f = np.array([roll, pitch])
             self._rate_f[:] = 0.0
             self._det[:] = 0.0
+            self._settle_left_s = self.cfg.join_settle_s
             self.roll, self.pitch = self.est_roll, self.est_pitch = roll, pitch
             self.A0 = ramp_rotation(roll, pitch)
 
