@@ -644,9 +644,9 @@ class EmulatorNode:
         wall = getattr(self, "wall_time_s", float("nan"))
         return {
             "cycles": s.cycles,
-            "sim_time_s": sim_time_s,
-            "wall_time_s": wall,
-            "realtime_factor": sim_time_s / wall if wall and wall > 0 else None,
+            "sim_time_s": round(sim_time_s, 6),
+            "wall_time_s": round(wall, 3),
+            "realtime_factor": round(sim_time_s / wall, 3) if wall and wall > 0 else None,
             "mode": self.cfg.mode,
             "profile": self.contract.profile,
             "frames_sent": s.frames_sent,
@@ -662,7 +662,7 @@ class EmulatorNode:
             "deadline_misses": s.deadline_misses,
             **self.timing(),
             **self.budget_report(),
-            "truth_com_check_m": self.world.truth_com_check_m,
+            "truth_com_check_m": float(f"{self.world.truth_com_check_m:.3g}"),
             "rt_scheduling": s.rt_scheduling,
             "connected": s.connected,
             "fell": s.fell,
