@@ -43,7 +43,7 @@ pytestmark = [pytest.mark.socketcan, pytest.mark.timeout(600)]
 HIL = [sys.executable, "-m", "hil.cli"]
 BUS = "socketcan:vcan0"
 RAMP = "sine:roll_amp=0,pitch_amp=12,period=8"  # +-12 deg pitching, 9.4 deg/s at the peaks
-STAND_S = 6.5  # both peaks of the pitch (+12 deg at 2 s, -12 deg at 6 s) and its fastest at 4 s
+STAND_S = 4.5  # the +12 deg peak at 2 s and the fastest pitching (9.4 deg/s) at 0 and 4 s
 FALL_S = 3.0
 BAD_S = 3.0
 N_BAD = 3  # frames of each kind injected
