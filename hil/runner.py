@@ -126,6 +126,11 @@ def run(
             out["log_files"] = rec["paths"]
         if "live" in rec:
             out["live"] = rec["live"]
+        from hil.recording.recorder import recording_report
+
+        out["recording"], dropped = recording_report(rec)
+        if dropped:
+            out.setdefault("warnings", []).append(dropped)
     # A bus that failed (e.g. SocketCAN interface down) stopped the nodes: say so in one line,
     # after the log is closed, so what was recorded up to then stays readable.
     bus_error = emu_sum.get("bus_error") or (res.controller or {}).get("bus_error")

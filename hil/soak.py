@@ -487,8 +487,14 @@ def run_soak(
         if rec is not None:
             report["log"] = rec["paths"] or None
             report["live"] = rec.get("live")
+            from hil.recording.recorder import recording_report
+
+            report["recording"], dropped = recording_report(rec)
             if rec["paths"]:
                 log_ok, log_msg = check_logs(rec["paths"])
+            if dropped:
+                notes.append(dropped)
+                log_msg = f"{log_msg}; {dropped}"
     except UserError as exc:
         log_ok, log_msg = False, str(exc)
     c = plan.criteria

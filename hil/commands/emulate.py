@@ -191,6 +191,11 @@ def run(args) -> int:
         summary["log"] = res["paths"][0] if res["paths"] else None
         if "live" in res:
             summary["live"] = res["live"]
+        from hil.recording.recorder import recording_report
+
+        summary["recording"], dropped = recording_report(res)
+        if dropped:
+            summary.setdefault("warnings", []).append(dropped)
     for w in summary.get("warnings") or []:
         print(f"hil emulate: warning: {w}", file=sys.stderr)
     if args.json:

@@ -17,6 +17,7 @@ import time
 from importlib import metadata as md
 from pathlib import Path
 
+from hil.recording.tap import BATCH_CYCLES
 from hil.recording.writer import LogWriteError, LogWriter, preflight
 
 #: Disk room asked for per simulated second before a run: a 20 s default run writes 230 B per
@@ -24,7 +25,16 @@ from hil.recording.writer import LogWriteError, LogWriter, preflight
 BYTES_PER_SIM_S = 300_000
 #: robot_emu's trace reads contact-derived truth every 10 cycles; the tap follows it.
 CONTACT_EVERY = 10
-QUEUE_BATCHES = 2000  # 40 s of 20-cycle batches from each node
+#: Batches in flight in each producer's multiprocessing queue (2 s of one node's 20-cycle
+#: batches). The recorder's forwarders empty these queues as the batches come, so they fill only
+#: when the recorder's backlog is full; what waits in them stays in the producer's process
+#: (unpickled, in its queue's feeder buffer), so they are kept short.
+QUEUE_BATCHES = 100
+#: Pickled bytes of the batches that may wait in the recorder (`_Backlog`): ~16 s of a 1 kHz
+#: fd run (14 kB per 20 robot cycles, 7 kB per 20 controller cycles). Past it the producers'
+#: queues fill: in lockstep the nodes wait, in real time they drop batches and count them.
+#: The old bound, 2000 batches unpickled, was ~110 MB the recorder kept once it had grown.
+BACKLOG_BYTES = 16 * 2**20
 PACKAGES = ("hoap3-hil", "numpy", "pybullet", "python-can", "cantools", "filterpy", "mcap",
             "numba", "scipy")  # fmt: skip
 
@@ -99,13 +109,76 @@ def attachments(profile: str, urdf_path: str | None, config: dict) -> list:
     return out
 
 
-def _merged(main_q, extra: tuple, maxsize: int):
-    """One local queue fed by a thread per producer queue (main first). A producer that is
+def _nbytes(item: tuple) -> int:
+    """What an item waiting in the backlog costs: a packed batch its pickle, records not packed
+    (a plain list, as a test may send) ~512 B each, the small control items nothing."""
+    if item[0] != "B":
+        return 0
+    batch = item[2]
+    return getattr(batch, "nbytes", 0) or 512 * len(batch)
+
+
+class _Backlog:
+    """What the producers sent and the recorder has not handled yet, in arrival order: batches
+    still packed (`tap.Batch`), at most `budget` bytes of them (a batch larger than the budget
+    waits alone). `put` waits for room; control items ("D", "X") take none, so they are never
+    held back. Peaks are kept for the run's summary."""
+
+    def __init__(self, budget: int) -> None:
+        import collections
+        import threading
+
+        self.budget = int(budget)
+        self._items: collections.deque = collections.deque()
+        lock = threading.Lock()
+        self._not_empty = threading.Condition(lock)
+        self._not_full = threading.Condition(lock)
+        self.nbytes = 0
+        self.peak_bytes = 0
+        self.peak_batches = 0
+
+    def put(self, item: tuple) -> None:
+        n = _nbytes(item)
+        with self._not_full:
+            while n and self._items and self.nbytes + n > self.budget:
+                self._not_full.wait()
+            self._items.append((item, n))
+            self.nbytes += n
+            self.peak_bytes = max(self.peak_bytes, self.nbytes)
+            self.peak_batches = max(self.peak_batches, len(self._items))
+            self._not_empty.notify()
+
+    def get(self, timeout: float | None = None) -> tuple:
+        """The oldest item; queue.Empty after `timeout` s without one."""
+        with self._not_empty:
+            if not self._not_empty.wait_for(lambda: self._items, timeout):
+                raise _queue.Empty
+            item, n = self._items.popleft()
+            self.nbytes -= n
+            self._not_full.notify_all()
+            return item
+
+    def qsize(self) -> int:
+        return len(self._items)
+
+    def report(self) -> dict:
+        return {
+            "budget_mb": round(self.budget / 2**20, 1),
+            "peak_mb": round(self.peak_bytes / 2**20, 2),
+            "peak_batches": self.peak_batches,
+        }
+
+
+def _merged(main_q, extra: tuple = (), budget: int = BACKLOG_BYTES) -> _Backlog:
+    """One local backlog fed by a thread per producer queue (main first). A producer that is
     killed (the soak's controller) may die holding its queue's write lock; with a queue of its
-    own that blocks nobody else, where one shared queue stalled every producer for good."""
+    own that blocks nobody else, where one shared queue stalled every producer for good. The
+    batches wait packed, `budget` bytes at most (`_Backlog`): before, up to 2000 unpickled
+    batches (~110 MB) waited here whenever the recorder fell behind, and the process kept
+    that memory."""
     import threading
 
-    local: _queue.Queue = _queue.Queue(maxsize=maxsize)
+    local = _Backlog(budget)
 
     def forward(src) -> None:
         try:
@@ -181,8 +254,8 @@ def _main(q, failed, status, path: str | None, opts: dict, extra: tuple = ()) ->
         for w in enc.shape_warnings:  # what of the URDF's geometry the 3D panel will not show
             enc.event(enc.t(0), LOG_WARNING, "recorder", f"robot shape: {w}")
         dropped = {}
-        if extra:
-            q = _merged(q, extra, QUEUE_BATCHES)
+        # always through the backlog: what waits, waits packed and bounded in bytes
+        q = backlog = _merged(q, extra, opts.get("backlog_bytes", BACKLOG_BYTES))
         closing = None  # with own queues: the close waits until they are drained
         while True:
             try:
@@ -218,14 +291,18 @@ def _main(q, failed, status, path: str | None, opts: dict, extra: tuple = ()) ->
                     )
             elif kind == "X":  # close, with the run summary
                 enc.finish()
-                if item[1]:
-                    writer.add_metadata("summary", {k: json.dumps(v) for k, v in item[1].items()})
+                summary = item[1]
+                if summary and any(dropped.values()):  # the log's summary says so too
+                    summary = {**summary, "telemetry_dropped_batches": dropped}
+                if summary:
+                    writer.add_metadata("summary", {k: json.dumps(v) for k, v in summary.items()})
                 paths = writer.close()
                 res = {
                     "paths": [str(p) for p in paths],
                     "bytes": writer.bytes_closed,
                     "messages": writer.messages,
                     "dropped_batches": dropped,
+                    "backlog": backlog.report(),
                 }
                 if live is not None:
                     res["live"] = live.report()
@@ -275,10 +352,12 @@ class Recorder:
         seed=None,
         live: tuple[str, int] | None = None,
         own_queues: int = 0,
+        backlog_bytes: int = BACKLOG_BYTES,
     ) -> None:
         """path: the MCAP log (None: no log, e.g. a live view alone); live: (host, port) of
         the live view (hil/recording/live.py), None: none; own_queues: queues for producers
-        that may be killed, one each (`own_queue`), beside the shared `queue`."""
+        that may be killed, one each (`own_queue`), beside the shared `queue`; backlog_bytes:
+        pickled batches that may wait in the recorder (`BACKLOG_BYTES`)."""
         import canlink
 
         self.path = None if path is None else preflight(path, int(expected_s * BYTES_PER_SIM_S))
@@ -307,6 +386,7 @@ class Recorder:
             "scene_every": every,
             "base_ns": time.time_ns(),
             "live": live,
+            "backlog_bytes": int(backlog_bytes),
         }
         self.proc = None
         self.result: dict | None = None
@@ -343,7 +423,8 @@ class Recorder:
             self.live_url = payload
 
     def close(self, summary: dict | None = None, timeout_s: float = 600.0) -> dict:
-        """Finish the log; return {"paths", "bytes", "messages", ...}; raise LogWriteError."""
+        """Finish the log; return {"paths", "bytes", "messages", "dropped_batches" (per
+        producer), "backlog" (its budget and peak), ...}; raise LogWriteError."""
         if self.error is None and self.result is None:
             if self.failed.is_set() or not self.proc.is_alive():
                 self._collect(5.0)
@@ -385,6 +466,22 @@ class Recorder:
             except _queue.Empty:
                 pass
         return self.error
+
+
+def recording_report(res: dict) -> tuple[dict, str | None]:
+    """From a recorder's result: what a run's report says of the recording (batches dropped per
+    producer, the backlog's budget and peak) and, if any batch was dropped, a one-line warning
+    (the log also has an ERROR event per producer and the count in its summary metadata)."""
+    dropped = {k: int(v) for k, v in (res.get("dropped_batches") or {}).items()}
+    out = {"dropped_batches": dropped, "backlog": res.get("backlog")}
+    n = sum(dropped.values())
+    if not n:
+        return out, None
+    per = ", ".join(f"{k} {v}" for k, v in dropped.items() if v)
+    return out, (
+        f"telemetry: {n} batches of {BATCH_CYCLES} cycles dropped, the recorder behind ({per}); "
+        "the log misses those cycles"
+    )
 
 
 def config_dict(cfg) -> dict:

@@ -1,8 +1,9 @@
 """Telemetry side channel: what the node processes do for recording (kept cheap).
 
 The hooks copy a few arrays into a tuple and append it to a local batch; every `batch_cycles`
-cycles the batch goes into a multiprocessing queue in one `put`. Encoding and writing happen in
-the recorder process (hil/recording/recorder.py), never in the 1 ms loop. `TapBus` wraps the
+cycles the batch goes into a multiprocessing queue in one `put`, as a `Batch` (its records one
+pickle, which stays packed while it waits in the recorder). Encoding and writing happen in the
+recorder process (hil/recording/recorder.py), never in the 1 ms loop. `TapBus` wraps the
 robot's bus and notes every frame it sends and every foreign frame it receives (udp_multicast
 echoes a node's own frames back; those are the frames already noted at send).
 
@@ -18,6 +19,7 @@ Record tuples (first item is the kind):
 
 from __future__ import annotations
 
+import pickle
 import queue as _queue
 import time
 
@@ -27,6 +29,55 @@ import numpy as np
 BATCH_CYCLES = 20
 #: Longest wait for room in the queue before a batch is counted as dropped (lockstep only).
 PUT_TIMEOUT_S = 5.0
+
+
+def _packed(blob: bytes) -> Batch:
+    """A `Batch` as it arrives in another process: its records still one pickle."""
+    b = Batch.__new__(Batch)
+    b._records, b._blob = None, blob
+    return b
+
+
+class Batch:
+    """One node's records of BATCH_CYCLES cycles on their way to the recorder.
+
+    Pickled (by the queue's feeder thread, off the loop) it carries its records as one pickle
+    of their own, which arrives as it left: a batch waiting in the recorder costs its pickled
+    bytes (`nbytes`, ~14 kB for 20 robot cycles of the fd profile), not the ~76 kB of Python
+    objects its records unpickle to (tuples, ints, bytes, small numpy arrays). Iterating it
+    unpacks it (once)."""
+
+    __slots__ = ("_blob", "_records")
+
+    def __init__(self, records: list) -> None:
+        self._records: list | None = records
+        self._blob: bytes | None = None
+
+    def __reduce__(self):
+        blob = self._blob
+        if blob is None:
+            blob = pickle.dumps(self._records, protocol=pickle.HIGHEST_PROTOCOL)
+        return (_packed, (blob,))
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the pickle it holds while packed; 0 once unpacked (or never packed)."""
+        return 0 if self._blob is None else len(self._blob)
+
+    @property
+    def packed(self) -> bool:
+        return self._records is None
+
+    def records(self) -> list:
+        if self._records is None:
+            self._records, self._blob = pickle.loads(self._blob), None
+        return self._records
+
+    def __iter__(self):
+        return iter(self.records())
+
+    def __len__(self) -> int:
+        return len(self.records())
 
 
 class Telemetry:
@@ -63,7 +114,7 @@ class Telemetry:
     def flush(self) -> None:
         if not self.batch:
             return
-        batch, self.batch = self.batch, []
+        batch, self.batch = Batch(self.batch), []
         try:
             if self.blocking:
                 self.q.put(("B", self.source, batch), timeout=PUT_TIMEOUT_S)
