@@ -184,3 +184,21 @@ def test_grouped_chunks_give_the_oracle_its_truth_first(synth):
             assert dec.cycle in truth
             cycles.append(dec.cycle)
     assert cycles[-1] == 299 and not math.isnan(truth[299][0])
+
+
+def test_a_corrupted_sync_never_moves_the_logs_cycle():
+    """The soak flips bits in frames: a SYNC whose E2E CRC fails must not date the frames
+    after it (its cycle field read 2^28 cycles away and rolled the log over)."""
+    c = canlink.load_contract(profile="fd")
+    tx, dec = c.robot_tx(), FrameDecoder(c)
+    (s5,) = [m for m in tx.sync(5) if m.arbitration_id == dec.sync_id]
+    dec.decode(s5.arbitration_id, bytes(s5.data))
+    assert dec.cycle == 5
+    (s6,) = [m for m in tx.sync(6) if m.arbitration_id == dec.sync_id]
+    bad = bytearray(s6.data)
+    bad[-1] ^= 0x80  # a bit of the cycle field's end of the payload
+    assert not canlink.e2e.check_crc(bad, s6.arbitration_id)
+    dec.decode(s6.arbitration_id, bytes(bad))
+    assert dec.cycle == 5  # kept
+    dec.decode(s6.arbitration_id, bytes(s6.data))
+    assert dec.cycle == 6

@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 
+from canlink.e2e import check_crc
 from hil.recording import schemas as S
 from hil.recording.scene import SceneBuilder, _time
 
@@ -139,7 +140,9 @@ class FrameDecoder:
         if len(data) != spec.length:
             return spec.name, spec.sender, None
         raw = None
-        if frame_id == self.sync_id:
+        if frame_id == self.sync_id and check_crc(data, frame_id):
+            # a corrupted SYNC (the soak's bit flips) never moves the cycle: its cycle field
+            # would date the log's messages up to 2^28 cycles (3 days) away and roll the file
             raw = unpack(data)
             self.cycle = int(raw[spec.cycle_index])
         if self.every is not None and self.cycle % self.every:
