@@ -45,13 +45,19 @@ def _answers(bus, rx, until_s: float, first: bool = False) -> list[int]:
     return got
 
 
-def test_a_stalled_controller_answers_the_newest_cycle_and_skips_the_backlog():
-    spec = f"virtual:backlog-{os.getpid()}"
+def _pair(name: str, seed: int):
+    """Our controller node and a robot's end of a virtual bus: (node, robot bus, tx, rx,
+    scales, rng)."""
+    spec = f"virtual:{name}-{os.getpid()}"
     contract = canlink.load_contract("fd")
-    scales = canlink.sensor_scales(contract)
     node = ControllerNode(ControllerConfig(urdf_path=HOAP3_URDF, bus=spec, idle_timeout_s=0.5))
     robot = canlink.open_bus(spec, fd=True)
-    tx, rx, rng = contract.robot_tx(), contract.robot_rx(), np.random.default_rng(0)
+    return (node, robot, contract.robot_tx(), contract.robot_rx(),
+            canlink.sensor_scales(contract), np.random.default_rng(seed))  # fmt: skip
+
+
+def test_a_stalled_controller_answers_the_newest_cycle_and_skips_the_backlog():
+    node, robot, tx, rx, scales, rng = _pair("backlog", 0)
     try:
         for k in range(BACKLOG):  # queued while the controller is not reading (stalled)
             for m in _frames(tx, scales, k, rng):
@@ -79,12 +85,7 @@ def test_a_stalled_controller_answers_the_newest_cycle_and_skips_the_backlog():
 def test_a_servo_hold_on_robot_status_restarts_the_law_from_the_measured_posture():
     from canlink import StatusPacket
 
-    spec = f"virtual:hold-resync-{os.getpid()}"
-    contract = canlink.load_contract("fd")
-    scales = canlink.sensor_scales(contract)
-    node = ControllerNode(ControllerConfig(urdf_path=HOAP3_URDF, bus=spec, idle_timeout_s=0.5))
-    robot = canlink.open_bus(spec, fd=True)
-    tx, rx, rng = contract.robot_tx(), contract.robot_rx(), np.random.default_rng(1)
+    node, robot, tx, rx, scales, rng = _pair("hold-resync", 1)
     calls = []
     restart = node.core.restart_law
     node.core.restart_law = lambda: (calls.append(node.core.law is not None), restart())

@@ -16,21 +16,10 @@ converging for rocking and held the feed-forward at 0 for 0.4 s (28 mm; with the
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
+from closed_loop_util import closed_loop
 
 from hil.robustness import T_FAULT_S, ramp_csv
-
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def _closed_loop():
-    spec = importlib.util.spec_from_file_location("closed_loop", ROOT / "bench" / "closed_loop.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _kill_cell(tmp_path, spec: dict) -> dict:
@@ -38,7 +27,7 @@ def _kill_cell(tmp_path, spec: dict) -> dict:
     seconds = T_FAULT_S + 0.1 + 2.3
     ramp_csv(5.5, str(ramp), end_s=seconds)
     faults = (("controller_kill", T_FAULT_S, 0.1),)
-    return _closed_loop().run(spec, seconds, ramp=f"csv:{ramp}", delay=1, faults=faults)
+    return closed_loop().run(spec, seconds, ramp=f"csv:{ramp}", delay=1, faults=faults)
 
 
 @pytest.mark.slow
@@ -50,7 +39,7 @@ def test_a_100_ms_kill_on_a_turning_ramp_joins_within_the_criteria(tmp_path):
 
 
 def _cell(tmp_path, resync: bool) -> dict:
-    cl = _closed_loop()
+    cl = closed_loop()
     if not resync:  # the controller before the fix: ROBOT_STATUS's servo hold ignored
         cl.ControllerCore = type("NoResync", (cl.ControllerCore,), {"restart_law": lambda s: None})
     ramp = tmp_path / "ramp.csv"

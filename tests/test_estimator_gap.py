@@ -10,24 +10,14 @@ back further.
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+from closed_loop_util import closed_loop
 
 from estimator import EstimatorConfig, EstimatorInputError, SlopeEstimator
 from hil.robustness import ramp_csv
-
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def _closed_loop():
-    spec = importlib.util.spec_from_file_location("closed_loop", ROOT / "bench" / "closed_loop.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 @pytest.mark.slow
@@ -43,7 +33,7 @@ def test_the_slope_after_a_200_ms_robot_silence_on_a_turning_ramp_matches_the_tr
                 math.degrees(res.pitch_est_rad - truth.ramp_pitch_rad),
             )
 
-    out = _closed_loop().run(
+    out = closed_loop().run(
         {}, 6.6, ramp=f"csv:{ramp}", delay=1, on_cycle=on_cycle,
         faults=(("robot_silence", 6.0, 0.2),),
     )  # fmt: skip
