@@ -175,6 +175,7 @@ class ControllerNode:
         self._warmup_left = int(round(config.warmup_s / self.contract.cycle_s))
         self._warmup_q: np.ndarray | None = None
         self._stop = False
+        self._behind_s = 0.5 * self.contract.cycle_s  # see _serve: when to look for newer packets
         #: First error the bus raised (one line), or None; the node stops serving.
         self.bus_error: str | None = None
         #: Optional hook ``on_cycle(result, compute_us, core)`` after each command is sent
@@ -300,9 +301,12 @@ class ControllerNode:
             elif isinstance(ev, canlink.StatusPacket):
                 self._on_status(ev)
             elif isinstance(ev, canlink.SensorPacket):
-                ev = self._newest(ev)
-                if ev is None:
-                    break
+                # behind only if the packet's last frame waited half a cycle or more (its
+                # receive time on the epoch clock): else no extra receive on the hot path
+                if time.time() - msg.timestamp > self._behind_s:
+                    ev = self._newest(ev)
+                    if ev is None:
+                        break
                 self._on_sensors(ev, t0)
             if self.cfg.max_cycles is not None and self.stats.cycles >= self.cfg.max_cycles:
                 break
