@@ -200,7 +200,12 @@ def predict_prep(
         acc_c[5] += ss
         qa = (gyro_var + scale_var * ss) * dt * dt
     else:
-        # hold the last good ramp-frame rates; inflate Q by the held-rate error
+        # hold the last good ramp-frame rates, smoothed (one cycle's rate carries the encoders'
+        # quantisation over 1 ms: a stuck gyro held a rate 7 deg/s off); inflate Q by the
+        # held-rate error
+        if mem[11] > 0.0:
+            mem[6] = mem[8]
+            mem[7] = mem[9]
         mem[11] = 0.0
         U[0, 0] += dt * mem[6]
         U[1, 0] += dt * mem[7]

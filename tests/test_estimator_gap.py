@@ -64,3 +64,26 @@ def test_no_gap_is_the_plain_step_bit_for_bit():
         ea = a.step(g, f, R, 1e-3)
         eb = b.step(g, f, R, 1e-3, gap_s=0.0)
         assert (ea.roll_rad, ea.pitch_rad) == (eb.roll_rad, eb.pitch_rad)
+
+
+@pytest.mark.slow
+def test_a_frozen_gyro_on_a_turning_ramp_holds_the_smoothed_rate(tmp_path):
+    """The sweep's worst frozen-gyro cell (500 ms at phase 20.5 s) and the 1 h soak's slope
+    error: the rejected gyro's held ramp rate was one cycle's sample, which carries the
+    encoders' quantisation over 1 ms (7 deg/s off here); the rocking detector then distrusted
+    the accelerometer for the whole freeze and the slope drifted 4 deg (CoM 24.7 mm)."""
+    ramp = tmp_path / "ramp.csv"
+    ramp_csv(20.5, str(ramp), end_s=8.8)
+    err: list[float] = []
+
+    def on_cycle(k, core, res, truth, gyro, accel):
+        if res is not None and 6000 <= k < 7500:
+            e = core.last_estimate
+            err.append(
+                math.hypot(e.roll_rad - truth.ramp_roll_rad, e.pitch_rad - truth.ramp_pitch_rad)
+            )
+
+    r = closed_loop().run({}, 8.8, ramp=f"csv:{ramp}", delay=1, on_cycle=on_cycle,
+                          faults=(("gyro_stuck", 6.0, 0.5),))  # fmt: skip
+    assert not r["fell"] and r["com_error_max_mm"] <= 10.0, r  # 4.7 mm (24.7 before)
+    assert math.degrees(max(err)) < 1.5, math.degrees(max(err))  # 0.5 deg (4.0 before)

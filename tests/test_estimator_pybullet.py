@@ -77,8 +77,10 @@ def test_estimator_tracks_pybullet_truth(spec):
 
 
 def test_tilt_never_runs_away_beyond_physical_bound():
-    """A gyro stuck at 60 deg/s with the accelerometer gone would integrate to 120 deg in 2 s:
-    the estimate must stay within max_tilt_rad, turn unhealthy, then re-initialise."""
+    """A gyro reading 60 deg/s with the accelerometer gone would integrate to 120 deg in 2 s:
+    the estimate must stay within max_tilt_rad, turn unhealthy, then re-initialise. (The
+    reading alternates by 0.001 deg/s: a bit-identical one is a stuck gyro, rejected, and its
+    held rate is the smoothed one of before.)"""
     est = SlopeEstimator(EstimatorConfig.from_sensor_spec())
     R = np.eye(3)
     f0 = np.array([0.0, 0.0, 9.80665])
@@ -87,15 +89,15 @@ def test_tilt_never_runs_away_beyond_physical_bound():
     assert e.healthy
     lim = est.config.max_tilt_rad
     seen_unhealthy = False
-    for _ in range(2000):
-        e = est.step(np.array([60 * DEG, 0.0, 0.0]), None, R, 1e-3)
+    for i in range(2000):
+        e = est.step(np.array([(60 + 0.001 * (i % 2)) * DEG, 0.0, 0.0]), None, R, 1e-3)
         assert abs(e.roll_rad) <= lim and abs(e.pitch_rad) <= lim
         seen_unhealthy |= not e.healthy
     assert seen_unhealthy and not e.healthy
     assert est.n_tilt_bound > 0
     # the accelerometer comes back (level): re-initialised to it, healthy again
-    for _ in range(300):
-        e = est.step(np.zeros(3), f0, R, 1e-3)
+    for i in range(300):
+        e = est.step(np.array([0.001 * DEG * (i % 2), 0.0, 0.0]), f0, R, 1e-3)
     assert e.healthy and e.n_reinit >= 1
     assert abs(e.roll_rad) < 1 * DEG and abs(e.pitch_rad) < 1 * DEG
 
