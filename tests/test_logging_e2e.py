@@ -174,7 +174,9 @@ def test_disk_full_mid_run_stops_it_with_one_line(tmp_path, monkeypatch):
 
     mnt = tmp_path / "tiny"
     mnt.mkdir()
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=400k", "tmpfs", str(mnt)],
+    # roomy enough for the first chunk: the writer closes one after 1 s of wall time, and a run
+    # at 2x real time fills 400 kB before that (the test then found no /truth at all)
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1600k", "tmpfs", str(mnt)],
                       capture_output=True).returncode:  # fmt: skip
         pytest.skip("cannot mount a tmpfs here (not root)")
     monkeypatch.setattr(writer, "MIN_FREE_BYTES", 0)  # let it start: the check is the test
