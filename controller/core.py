@@ -107,10 +107,10 @@ class CoreConfig:
     join_after_cycles: int = 100
     #: Std (rad) of that seed: a balanced robot's CoM is within ~5 mm of the target, ~1 deg.
     join_seed_sigma_rad: float = float(np.radians(1.5))
-    #: After a join, the slope smoothing follows the estimator for this long (s) while its rate
-    #: converges (~50 ms): started from rest, the feed-forward rate lagged a ramp turning at
-    #: 9 deg/s, and the rocking detector took the rate's convergence for rocking and held the
-    #: feed-forward at 0 for 0.4 s (a 100 ms kill: 28 mm of CoM error, 9 mm with the true slope).
+    #: After a join, the rocking detector starts afresh each cycle for this long (s) while the
+    #: estimator's rate converges from 0 to the ramp's (~50 ms): it took that convergence for
+    #: rocking and held the feed-forward at 0 for 0.4 s (a 100 ms kill on a ramp turning at
+    #: 9 deg/s: 28 mm of CoM error, 14 mm with the settling, 9 mm with the true slope).
     join_settle_s: float = 0.05
 
     def __post_init__(self) -> None:
@@ -370,15 +370,16 @@ class ControllerCore:
         if self.law is not None:
             self._resync = True
 
-    def _start_law(self, cycle: int, q_meas: np.ndarray, resync: bool = False) -> None:
-        """(Re)start the law on the first valid cycle; ``self.q_full`` holds the measurement.
-        ``resync``: a restart after a servo hold (restart_law): the slope state is kept."""
+    def _resync_law(self, q_meas: np.ndarray) -> None:
+        """After a servo hold (restart_law): the same law (posture reference) and slope state,
+        its commanded posture the measured one; ``self.q_full`` holds the measurement."""
+        self.law.reset(self.q_full)
+        self._lead_ref[:] = self.law.q_cmd_full[self.law.idx] - q_meas
+        self.q_hold = np.clip(self.q_full[self.bus_idx], self.lo, self.hi)
+
+    def _start_law(self, cycle: int, q_meas: np.ndarray) -> None:
+        """(Re)start the law on the first valid cycle; ``self.q_full`` holds the measurement."""
         start = self.q_full.copy()
-        if resync:  # the same law (posture reference), its commanded posture the measured one
-            self.law.reset(start)
-            self._lead_ref[:] = self.law.q_cmd_full[self.law.idx] - q_meas
-            self.q_hold = np.clip(start[self.bus_idx], self.lo, self.hi)
-            return
         self.law = self._new_law(self.q_full.copy())
         self.joined = cycle >= self.cfg.join_after_cycles
         q_known = self.q_start_full[self.bus_idx]
@@ -450,7 +451,7 @@ class ControllerCore:
             self._start_law(cycle, q_meas)
         elif self._resync:
             self._resync = False
-            self._start_law(cycle, q_meas, resync=True)
+            self._resync_law(q_meas)
         com_root = sesc.com(self.model, self.data, self.q_full)  # + forward kinematics
         A0, flags = self._slope(cycle, gyro_radps, accel_mps2, flags)
         if self.cfg.variant == "none":

@@ -306,9 +306,9 @@ class SlopeEstimator:
             if self._cycles_since_update > 0 and self._initialised:
                 self._propagate_cov()
                 self._window_update()
-            # held over the gap: the smoothed ramp rate (one cycle's rate carries the encoders'
-            # quantisation over 1 ms: measured 1.3-14 deg/s on a 6.8 deg/s roll)
-            self._mem[6], self._mem[7] = self._mem[8], self._mem[9]
+            # held over the gap: the smoothed ramp rate, as for any missing or rejected gyro
+            # sample (K.predict_prep; one cycle's rate carries the encoders' quantisation over
+            # 1 ms: measured 1.3-14 deg/s on a 6.8 deg/s roll)
             prm = self._params
             prm[5] = self.config.gap_rate_sigma_radps**2
             K.predict_prep(
